@@ -1,0 +1,131 @@
+"""The four robustness scores of Hou & Mason (IROS 2019), Sec. IV.
+
+One function per score, each with its equation number. Single-instance; batch
+with ``jax.vmap``. Every function is jit-, vmap- and autodiff-safe (no NaN at
+repeated singular values, rank-deficient ``N``, ``sigma_min = 0`` or zero velocity).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+from . import _linalg
+from ._nominal import natural_constraint, natural_constraint_mask, nominal_forces
+from ._types import Action, ContactSystem, Scores
+
+
+def crash_score(system: ContactSystem, action: Action) -> Float[Array, ""]:
+    """Crashing-avoidance score ``S_crash = sigma_min([C; Row(N)])`` (eqs. 16-18).
+
+    ``Row(N)`` is represented by its projector ``P = N^+ N``: ``[C; P]`` has the same
+    Gram matrix ``C^T C + P`` as ``[C; Row(N)]``, hence the same singular values.
+    The score is the ``m``-th singular value, ``m = n_av + rank(N)``, and 0 when
+    ``m > n`` (more independent constraints than coordinates cannot all hold).
+    With no constraint at all (``m = 0``) it is 0 too: nothing is commanded.
+    """
+    natural = natural_constraint(system)
+    projector = _linalg.row_space_projector(natural)  # eq. (16): Row(N) v = 0
+    m = action.C.shape[0] + _linalg.rank_from_projector(projector)
+    sigma = _linalg.singular_values(jnp.concatenate([action.C, projector], axis=0))
+    n = system.n
+    index = jnp.clip(m - 1, 0, n - 1)
+    return jnp.where(jnp.logical_and(m >= 1, m <= n), sigma[index], 0.0)
+
+
+def engage_score(contact_force: Float[Array, "l d"]) -> Float[Array, " l"]:
+    """Engaging score ``S_engage = A_z lambda``: each contact's normal force (eq. 19)."""
+    return contact_force[:, 0]
+
+
+def stick_score(contact_force: Float[Array, "l d"], mu: Float[Array, " l"]) -> Float[Array, " l"]:
+    """Sticking score (eq. 20): ``(mu lambda_n - |lambda_t|) cos(arctan mu)``,
+    the distance of the contact force to the friction cone's edge."""
+    tangential = _linalg.safe_norm(contact_force[:, 1:])
+    return (mu * contact_force[:, 0] - tangential) / jnp.sqrt(1.0 + mu * mu)
+
+
+def local_velocity_command(system: ContactSystem, action: Action, contact: Array) -> tuple[Array, Array]:
+    """``v_L*`` of contact ``contact`` (eqs. 26-28): the least-norm local velocity the
+    velocity command and the other contacts' natural constraints impose on it.
+
+    Returns ``(v_L*, scale)`` with ``scale = |M_i|_F |Lambda_bar^+ b_Lambda_bar|``, the
+    size rounding errors in ``v_L*`` are relative to.
+
+    ``Lambda_bar = [C; N without contact i]``; ``Null(Lambda_bar)`` enters only
+    through its projector ``I - Lambda_bar^+ Lambda_bar``, which spans the same
+    image under ``M_i`` as the basis of eq. (27).
+    """
+    n = system.n
+    rows = natural_constraint_mask(system)
+    others = rows.at[contact].set(False)
+    natural = jnp.where(others[:, :, None], system.jacobian, 0.0).reshape(-1, n)
+    stacked = jnp.concatenate([action.C, natural], axis=0)  # Lambda_bar
+    rhs = jnp.concatenate([action.b_C, jnp.zeros(natural.shape[0], natural.dtype)])  # b_Lambda_bar
+    stacked_pinv = _linalg.pinv(stacked)
+    particular = stacked_pinv @ rhs  # Lambda_bar^+ b_Lambda_bar (eq. 26)
+    null_projector = jnp.eye(n, dtype=stacked.dtype) - stacked_pinv @ stacked
+    local_jacobian = system.jacobian[contact]  # M_i
+    free = local_jacobian @ null_projector  # K: same column space as M_i Null(Lambda_bar) (eq. 27)
+    commanded = local_jacobian @ particular
+    local = commanded - free @ (_linalg.pinv(free) @ commanded)  # eq. (28)
+    scale = _linalg.safe_norm(local_jacobian.reshape(-1)) * _linalg.safe_norm(particular)
+    return local, scale
+
+
+def slide_score_from_local(local_velocity: Float[Array, " d"], scale: Float[Array, ""], mu: Array) -> Array:
+    """Sliding score ``psi = cos(arctan mu) - |v_n*| / |v*|`` (eq. 33) of one contact.
+
+    When ``|v*| <= sqrt(eps) * scale`` (the command imposes nothing on the
+    contact, or commands zero velocity) the score is its lowest value,
+    ``cos(arctan mu) - 1``: nothing keeps the contact sliding.
+    """
+    cos_cone = 1.0 / jnp.sqrt(1.0 + mu * mu)
+    magnitude = _linalg.safe_norm(local_velocity)
+    threshold = jnp.sqrt(jnp.finfo(local_velocity.dtype).eps) * scale
+    imposed = magnitude > threshold
+    ratio = _linalg.safe_divide(jnp.abs(local_velocity[0]), jnp.where(imposed, magnitude, 0.0), 1.0)
+    return cos_cone - ratio
+
+
+def slide_score(system: ContactSystem, action: Action) -> Float[Array, " l"]:
+    """Sliding score (eq. 33) for every contact (masked later to sliding ones)."""
+
+    def one(contact: Array) -> Array:
+        local, scale = local_velocity_command(system, action, contact)
+        return slide_score_from_local(local, scale, system.mu[contact])
+
+    return jax.vmap(one)(jnp.arange(system.n_contacts))
+
+
+def scores(system: ContactSystem, action: Action) -> Scores:
+    """All four robustness scores of an action on a system (paper Sec. IV-E).
+
+    Args:
+      system: one contact system (batch with ``jax.vmap``).
+      action: one HFVC action for it.
+
+    Returns:
+      :class:`Scores`; masked-out entries hold 0.
+
+    Examples:
+      >>> import jaxscore
+      >>> system, action = jaxscore.builders.planar_block(alpha=0.0, p_x=0.0)
+      >>> s = jaxscore.scores(system, action)
+      >>> round(float(s.crash), 4)  # sqrt(1 - 1/sqrt(2)) for the unit block
+      0.5412
+    """
+    contact_force, _, _ = nominal_forces(system, action)
+    active = system.active
+    stick_mask = jnp.logical_and(active, ~system.sliding)
+    slide_mask = jnp.logical_and(active, system.sliding)
+    return Scores(
+        crash=crash_score(system, action),
+        engage=jnp.where(active, engage_score(contact_force), 0.0),
+        stick=jnp.where(stick_mask, stick_score(contact_force, system.mu), 0.0),
+        slide=jnp.where(slide_mask, slide_score(system, action), 0.0),
+        engage_mask=active,
+        stick_mask=stick_mask,
+        slide_mask=slide_mask,
+    )

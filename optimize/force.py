@@ -1,0 +1,390 @@
+"""The force-command QP: the least-norm ``b_D`` that keeps every contact engaged and
+every sticking contact inside its friction cone (paper Sec. V-A, constraints 5-6).
+
+For a fixed velocity command and force-controlled directions ``D``, the contact
+forces the scores see are the least-norm solution of the force equalities
+(eqs. 7, 8, 10; :func:`jaxscore.force_equalities`): ``x = A^+ [-F; b_D; 0]``. They
+are affine in the force command, ``lambda = lambda_0 + G b_D``, and one
+pseudo-inverse gives both ``lambda_0`` and ``G``. The QP is then::
+
+    minimize    |b_D|^2
+    subject to  lambda_n,i >= n_min                      active contacts       (eq. 5)
+                friction cone (polyhedral, below)        active sticking ones  (eq. 6)
+                |b_D|_inf <= f_max                       optional force budget
+
+Friction cone. Planar (``d = 2``): exactly ``|lambda_t| <= mu lambda_n``, two linear
+rows. Spatial (``d = 3``): the pyramid with ``friction_facets`` facets inscribed in
+the circular cone, ``cos(th_k) lambda_t1 + sin(th_k) lambda_t2 <= mu cos(pi/K)
+lambda_n`` for ``th_k = 2 pi k / K``: its edges lie on the cone, so every force it
+accepts is inside the true cone (conservative by a factor ``cos(pi/K)`` on ``mu``,
+0.924 for ``K = 8``).
+
+Solver. qpax (``qpax.solve_qp``, a primal-dual interior point method in JAX:
+jit-, vmap-friendly). We call it twice per problem, both times on well-posed QPs:
+
+1. phase 1, ``min t + eps/2 (|b|^2 + t^2)`` s.t. ``G b - h <= t``, ``t >= 0``: always
+   feasible, so the interior point method always converges; ``t`` is the smallest
+   achievable violation. ``t > tol``: the constraints can't be met (status
+   ``INFEASIBLE``) and this least-violation ``b_D`` is returned;
+2. the QP above; its solution is accepted only after checking the KKT conditions
+   ourselves (qpax's own ``converged`` flag is unreliable here: it floors ``s`` and
+   ``z`` at ``sqrt(eps)``, so its complementarity residual never gets below that).
+
+Derivatives come from our own ``jax.custom_jvp`` of the KKT conditions (OptNet's
+differential, Amos & Kolter 2017) rather than ``qpax.solve_qp_primal``: that one is
+reverse-mode only (``custom_vjp``, so no ``jax.jacfwd``) and hides the dual variables
+and status we need. A JVP rule gives forward mode, and reverse mode by transposition.
+jaxopt's BoxOSQP was not needed (qpax handles these problems; jaxopt is unmaintained).
+
+Single-instance; batch with ``jax.vmap``.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import qpax
+from jaxtyping import Array, ArrayLike, Bool, Float, Int
+
+from jaxscore import _linalg
+from jaxscore._nominal import force_equalities
+from jaxscore._types import Action, ContactSystem
+
+SOLVED = 0
+"""Status: ``b_D`` is the least-norm force command meeting every constraint."""
+INFEASIBLE = 1
+"""Status: no force command meets the constraints; ``b_D`` minimizes the largest
+distance (in ``b_D`` space) to the constraints' half-spaces."""
+NOT_CONVERGED = 2
+"""Status: constraints can be met but the QP solve failed its optimality check;
+``b_D`` is the phase-1 point (meets the constraints, not least-norm)."""
+NO_EQUILIBRIUM = 3
+"""Status: the force equalities (Newton eq. 8, force control eq. 10, sliding friction
+eq. 7) have no exact solution at ``b_D``, so the contact forces are only a least-squares
+fit; no force command makes the system quasi-static."""
+
+STATUS_NAMES = ("solved", "infeasible", "not_converged", "no_equilibrium")
+
+_MAX_ITER = 60
+# Phase-1 weight of |b|^2 + t^2 relative to t, in units where the constraint data is
+# O(1): small enough that t is the smallest violation to ~1e-6 of the data scale.
+_PHASE1_REGULARIZATION = 1e-6
+
+
+class ForceCommand(NamedTuple):
+    """Result of :func:`force_command` (a pytree; ``jax.vmap`` stacks every field)."""
+
+    b_D: Float[Array, " n_af"]
+    """Force command; put it into the action with ``dataclasses.replace(action, b_D=...)``."""
+    feasible: Bool[Array, ""]
+    """Whether ``b_D`` meets every constraint (within tolerance) and equilibrium holds."""
+    violation: Float[Array, ""]
+    """Largest constraint violation at ``b_D``, in force units (0 when feasible)."""
+    status: Int[Array, ""]
+    """One of ``SOLVED``, ``INFEASIBLE``, ``NOT_CONVERGED``, ``NO_EQUILIBRIUM``."""
+    contact_force: Float[Array, "l d"]
+    """Least-norm contact forces ``lambda`` at ``b_D`` (what :func:`jaxscore.nominal` returns)."""
+
+
+class ForceConstraints(NamedTuple):
+    """The QP's data: ``lambda = lambda_0 + G b_D`` and rows ``rows @ b_D <= bound``."""
+
+    lambda_0: Float[Array, "l d"]
+    """Contact forces at ``b_D = 0``."""
+    gain: Float[Array, "l d n_af"]
+    """``d lambda / d b_D``."""
+    rows: Float[Array, "p n_af"]
+    """Inequality rows (unused ones are zero with bound 1)."""
+    bound: Float[Array, " p"]
+    """Inequality right-hand sides, in force units."""
+    used: Bool[Array, " p"]
+    """Which rows are real constraints."""
+
+
+def force_response(system: ContactSystem, action: Action) -> tuple[Array, Array]:
+    """``(lambda_0 (l, d), G (l, d, n_af))`` with ``lambda = lambda_0 + G b_D``.
+
+    Both from one pseudo-inverse of the force equalities' matrix (eqs. 7, 8, 10):
+    the least-norm solution is linear in the right-hand side ``[-F; b_D; 0]``.
+    """
+    l, d, n = system.jacobian.shape
+    n_af = action.D.shape[0]
+    matrix, rhs = force_equalities(system, action)
+    matrix_pinv = _linalg.pinv(matrix)
+    rhs_without_command = rhs.at[n : n + n_af].set(0.0)
+    lambda_0 = (matrix_pinv @ rhs_without_command)[: l * d].reshape(l, d)
+    gain = matrix_pinv[: l * d, n : n + n_af].reshape(l, d, n_af)
+    return lambda_0, gain
+
+
+def _cone_directions(d: int, friction_facets: int, dtype: jnp.dtype) -> tuple[Array, float]:
+    """Unit tangent directions of the cone's facets and the factor on ``mu``."""
+    if d == 2:
+        return jnp.array([[1.0], [-1.0]], dtype), 1.0
+    if d == 3:
+        if friction_facets < 3:
+            raise ValueError(f"friction_facets: expected an int >= 3 for spatial contacts, got {friction_facets}")
+        angles = 2.0 * np.pi * np.arange(friction_facets) / friction_facets
+        directions = np.stack([np.cos(angles), np.sin(angles)], axis=1)
+        # Inscribed pyramid: facet k at distance mu lambda_n cos(pi/K) from the axis.
+        return jnp.asarray(directions, dtype), float(np.cos(np.pi / friction_facets))
+    raise ValueError(f"system.jacobian: expected d = 2 or 3 rows per contact, got d = {d}")
+
+
+def force_constraints(
+    system: ContactSystem,
+    action: Action,
+    min_normal_force: ArrayLike = 1.0,
+    friction_facets: int = 8,
+    max_force: ArrayLike | None = None,
+) -> ForceConstraints:
+    """The QP's constraints as rows ``rows @ b_D <= bound`` (see the module docstring)."""
+    l, d, _ = system.jacobian.shape
+    n_af = action.D.shape[0]
+    dtype = system.jacobian.dtype
+    lambda_0, gain = force_response(system, action)
+    min_normal = jnp.broadcast_to(jnp.asarray(min_normal_force, dtype), (l,))
+
+    # eq. (5) with a margin: -lambda_n <= -n_min.
+    normal_rows = -gain[:, 0, :]
+    normal_bound = lambda_0[:, 0] - min_normal
+    normal_used = system.active
+
+    # eq. (6), polyhedral: dir . lambda_t - mu c lambda_n <= 0.
+    directions, factor = _cone_directions(d, friction_facets, dtype)
+    k = directions.shape[0]
+    mu = (factor * system.mu)[:, None, None]
+    tangential_gain = jnp.einsum("kt,lta->lka", directions, gain[:, 1:, :])
+    cone_rows = tangential_gain - mu * gain[:, None, 0, :]
+    cone_value_0 = jnp.einsum("kt,lt->lk", directions, lambda_0[:, 1:]) - mu[:, :, 0] * lambda_0[:, None, 0]
+    cone_bound = -cone_value_0
+    sticking = jnp.logical_and(system.active, ~system.sliding)
+    cone_used = jnp.broadcast_to(sticking[:, None], (l, k))
+
+    rows = [normal_rows, cone_rows.reshape(l * k, n_af)]
+    bounds = [normal_bound, cone_bound.reshape(l * k)]
+    used = [normal_used, cone_used.reshape(l * k)]
+    if max_force is not None:
+        budget = jnp.broadcast_to(jnp.asarray(max_force, dtype), (n_af,))
+        eye = jnp.eye(n_af, dtype=dtype)
+        rows += [eye, -eye]
+        bounds += [budget, budget]
+        used += [jnp.ones(2 * n_af, bool)]
+    rows_all = jnp.concatenate(rows, axis=0)
+    used_all = jnp.concatenate(used)
+    return ForceConstraints(
+        lambda_0=lambda_0,
+        gain=gain,
+        rows=jnp.where(used_all[:, None], rows_all, 0.0),
+        bound=jnp.where(used_all, jnp.concatenate(bounds), 1.0),
+        used=used_all,
+    )
+
+
+# ---------------------------------------------------------------------------------
+# A differentiable inequality-constrained QP: min 1/2 x'Qx + q'x  s.t.  Gx <= h.
+
+
+def _qpax_solve(Q: Array, q: Array, G: Array, h: Array) -> tuple[Array, Array]:
+    """qpax's interior point solve; returns ``(x, z)`` (possibly non-finite on failure)."""
+    dtype = Q.dtype
+    # qpax mixes Python ints/bools with arrays and relies on implicit rank promotion;
+    # the project's strict settings would reject it, so relax them inside the call.
+    with jax.numpy_dtype_promotion("standard"), jax.numpy_rank_promotion("allow"):
+        x, _, z, _, _, _ = qpax.solve_qp(
+            Q,
+            q,
+            jnp.zeros((0, q.shape[0]), dtype),
+            jnp.zeros((0,), dtype),
+            G,
+            h,
+            solver_tol=float(jnp.finfo(dtype).eps) ** 0.75,
+            max_iter=_MAX_ITER,
+        )
+    return x.astype(dtype), z.astype(dtype)
+
+
+@jax.custom_jvp
+def _qp(Q: Array, q: Array, G: Array, h: Array) -> tuple[Array, Array]:
+    """``(x, z)``: primal and inequality-dual solution of the QP above."""
+    return _qpax_solve(Q, q, G, h)
+
+
+@_qp.defjvp
+def _qp_jvp(primals: tuple, tangents: tuple) -> tuple:
+    """Differentiate the KKT conditions ``Qx + q + G'z = 0``, ``z_i (h - Gx)_i = 0``.
+
+    Linearized: ``Q dx + G' dz = -(dQ x + dq + dG' z)`` and
+    ``-z_i G_i dx + s_i dz_i = -z_i (dh_i - dG_i x)`` with slack ``s = h - Gx``.
+    ``s`` and ``z`` are floored at ``sqrt(eps)`` (as qpax does), which keeps the
+    system nonsingular at weakly active constraints; each complementarity row is
+    scaled by ``1 / (s_i + z_i)`` so active and inactive rows are both O(1).
+    """
+    Q, q, G, h = primals
+    dQ, dq, dG, dh = tangents
+    x, z = _qpax_solve(Q, q, G, h)
+    dtype = Q.dtype
+    finite = jnp.logical_and(jnp.all(jnp.isfinite(x)), jnp.all(jnp.isfinite(z)))
+    x_safe = jnp.where(finite, x, 0.0)
+    z_safe = jnp.where(finite, z, 0.0)
+    floor = jnp.sqrt(jnp.finfo(dtype).eps)
+    slack = jnp.maximum(h - G @ x_safe, floor)
+    dual = jnp.maximum(z_safe, floor)
+    weight = 1.0 / (slack + dual)
+    n, p = q.shape[0], h.shape[0]
+    kkt = jnp.concatenate(
+        [
+            jnp.concatenate([0.5 * (Q + Q.T), G.T], axis=1),
+            jnp.concatenate([-(weight * dual)[:, None] * G, jnp.diag(weight * slack)], axis=1),
+        ],
+        axis=0,
+    )
+    rhs = jnp.concatenate([-(dQ @ x_safe + dq + dG.T @ z_safe), -(weight * dual) * (dh - dG @ x_safe)])
+    step = jnp.linalg.solve(kkt, rhs)
+    step = jnp.where(finite, step, 0.0)
+    return (x, z), (step[:n], step[n : n + p])
+
+
+def _normalize(rows: Array, bound: Array, used: Array) -> tuple[Array, Array, Array]:
+    """Unit-norm rows and O(1) bounds: ``(rows', bound', scale)`` with ``x' = x / scale``.
+
+    Why: the interior point method's floors and tolerances are absolute, so the data
+    must be O(1) for them to mean the same on a 0.5 kg block and a 50 kg one.
+    """
+    dtype = rows.dtype
+    norms = _linalg.safe_norm(rows)
+    tiny = jnp.finfo(dtype).eps * jnp.maximum(jnp.max(norms), 1.0)
+    has_row = jnp.logical_and(used, norms > tiny)
+    unit_rows = jnp.where(has_row[:, None], rows / jnp.where(has_row, norms, 1.0)[:, None], 0.0)
+    unit_bound = jnp.where(has_row, bound / jnp.where(has_row, norms, 1.0), bound)
+    scale = jnp.maximum(jnp.max(jnp.where(used, jnp.abs(unit_bound), 0.0)), jnp.finfo(dtype).tiny ** 0.25)
+    scaled_bound = jnp.where(used, unit_bound / scale, 1.0)
+    return unit_rows, scaled_bound, scale
+
+
+def force_command(
+    system: ContactSystem,
+    action: Action,
+    min_normal_force: ArrayLike = 1.0,
+    friction_facets: int = 8,
+    max_force: ArrayLike | None = None,
+) -> ForceCommand:
+    """The least-norm force command keeping contacts engaged and sticking (Sec. V-A).
+
+    Solves the QP of the module docstring for ``b_D``; the velocity command
+    (``C``, ``b_C``) and the force directions ``D`` of ``action`` are kept, its
+    ``b_D`` is ignored. Differentiable (forward and reverse mode) in every array of
+    ``system``, ``action``, ``min_normal_force`` and ``max_force``; gradients are
+    those of the solution's active set (exact away from active-set changes).
+
+    Args:
+      system: one contact system (batch with ``jax.vmap``).
+      action: one HFVC action; only ``C``, ``b_C``, ``D`` matter.
+      min_normal_force: the smallest normal force ``n_min`` every active contact
+        must carry, in force units; a scalar or one per contact ``(l,)``.
+      friction_facets: facets of the inscribed friction pyramid of spatial
+        contacts (ignored when planar: the planar cone is exact). Static.
+      max_force: optional budget ``|b_D|_inf <= max_force`` (scalar or ``(n_af,)``).
+
+    Returns:
+      A :class:`ForceCommand`. Where the constraints can't be met, ``feasible`` is
+      ``False``, ``status`` is ``INFEASIBLE`` and ``b_D`` is the command closest to
+      meeting them (smallest largest distance to a constraint's half-space, in
+      ``b_D`` space); ``violation`` says by how much, in contact-force units.
+
+    Examples:
+      >>> import dataclasses, jaxscore
+      >>> from optimize.force import force_command, SOLVED
+      >>> system, action = jaxscore.builders.planar_block(alpha=0.0, p_x=0.0)
+      >>> command = force_command(system, action, min_normal_force=1.0)
+      >>> int(command.status) == SOLVED, bool(command.feasible)
+      (True, True)
+      >>> # Pressing down: the finger's friction must carry the ground's 0.3 (mg + b_D),
+      >>> # so b_D = 0.3 mg / (0.8 - 0.3) = 5.886 N.
+      >>> round(float(command.b_D[0]), 3)
+      5.886
+      >>> scores = jaxscore.scores(system, dataclasses.replace(action, b_D=command.b_D))
+    """
+    l, d, n = system.jacobian.shape
+    n_af = action.D.shape[0]
+    dtype = system.jacobian.dtype
+    eps = float(jnp.finfo(dtype).eps)
+    constraints = force_constraints(system, action, min_normal_force, friction_facets, max_force)
+    rows, bound, used = constraints.rows, constraints.bound, constraints.used
+
+    def contact_force_at(b_D: Array) -> Array:
+        return constraints.lambda_0 + constraints.gain @ b_D
+
+    def violation_at(b_D: Array) -> Array:
+        return jnp.maximum(jnp.max(jnp.where(used, rows @ b_D - bound, 0.0)), 0.0)
+
+    unit_rows, scaled_bound, scale = _normalize(rows, bound, used)
+    tol = 10.0 * eps**0.5  # relative to `scale`, in the normalized problem
+
+    if n_af == 0:
+        b_D = jnp.zeros((0,), dtype)
+        phase1_violation = violation_at(b_D) / scale
+        solved = phase1_violation <= tol
+        status = jnp.where(solved, SOLVED, INFEASIBLE)
+    else:
+        p = unit_rows.shape[0]
+        # Phase 1 over (b', t): least largest violation t >= 0 (always feasible).
+        reg = _PHASE1_REGULARIZATION
+        phase1_Q = reg * jnp.eye(n_af + 1, dtype=dtype)
+        phase1_q = jnp.zeros(n_af + 1, dtype).at[n_af].set(1.0)
+        phase1_G = jnp.concatenate(
+            [
+                jnp.concatenate([unit_rows, -jnp.ones((p, 1), dtype)], axis=1),
+                jnp.zeros((1, n_af + 1), dtype).at[0, n_af].set(-1.0),
+            ],
+            axis=0,
+        )
+        phase1_h = jnp.concatenate([scaled_bound, jnp.zeros(1, dtype)])
+        phase1_x, _ = _qp(phase1_Q, phase1_q, phase1_G, phase1_h)
+        phase1_finite = jnp.all(jnp.isfinite(phase1_x))
+        phase1_b = jnp.where(phase1_finite, phase1_x[:n_af], 0.0)
+        phase1_violation = jnp.where(
+            phase1_finite, jnp.maximum(jnp.max(unit_rows @ phase1_b - scaled_bound), 0.0), jnp.inf
+        )
+        can_meet = phase1_violation <= tol
+
+        # Phase 2: the least-norm command, accepted only if its KKT conditions hold.
+        x, z = _qp(jnp.eye(n_af, dtype=dtype), jnp.zeros(n_af, dtype), unit_rows, scaled_bound)
+        finite = jnp.logical_and(jnp.all(jnp.isfinite(x)), jnp.all(jnp.isfinite(z)))
+        x = jnp.where(finite, x, 0.0)
+        z = jnp.where(finite, z, 0.0)
+        slack = scaled_bound - unit_rows @ x
+        optimal = jnp.all(
+            jnp.stack(
+                [
+                    finite,
+                    jnp.max(jnp.abs(x + unit_rows.T @ z)) <= tol * jnp.maximum(1.0, jnp.max(jnp.abs(x))),
+                    jnp.min(slack) >= -tol,
+                    jnp.min(z) >= -tol,
+                    jnp.max(jnp.abs(z * slack)) <= tol * jnp.maximum(1.0, jnp.max(jnp.abs(z))),
+                ]
+            )
+        )
+        solved = jnp.logical_and(can_meet, optimal)
+        b_D = scale * jnp.where(solved, x, phase1_b)
+        status = jnp.where(solved, SOLVED, jnp.where(can_meet, NOT_CONVERGED, INFEASIBLE))
+
+    # Equilibrium: the contact forces are exact only if the force equalities hold.
+    matrix, rhs = force_equalities(system, Action(C=action.C, b_C=action.b_C, D=action.D, b_D=b_D))
+    solution = _linalg.pinv(matrix) @ rhs
+    residual = _linalg.safe_norm(matrix @ solution - rhs)
+    in_equilibrium = residual <= eps**0.5 * jnp.maximum(_linalg.safe_norm(rhs), 1.0)
+    status = jnp.where(in_equilibrium, status, NO_EQUILIBRIUM).astype(jnp.int32)
+    violation = violation_at(b_D)
+    feasible = jnp.logical_and(in_equilibrium, violation <= tol * scale)
+    feasible = jnp.logical_and(feasible, status != INFEASIBLE)
+    return ForceCommand(
+        b_D=b_D,
+        feasible=feasible,
+        violation=violation,
+        status=status,
+        contact_force=contact_force_at(b_D),
+    )

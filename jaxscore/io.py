@@ -331,9 +331,39 @@ def _problems_to_value(value: Problem | Sequence[Problem]) -> Any:
     return [system_to_dict(*item) if isinstance(item, tuple) else system_to_dict(item) for item in items]
 
 
+def _is_numeric(value: Any) -> bool:
+    return isinstance(value, (int, float)) or (isinstance(value, list) and all(_is_numeric(item) for item in value))
+
+
+def _pretty(value: Any, indent: int, level: int = 0) -> str:
+    """Indented JSON whose numeric arrays stay on one line (readable Jacobians)."""
+    if _is_numeric(value) or not isinstance(value, (dict, list)) or not value:
+        return json.dumps(value, allow_nan=False)
+    inner = " " * (indent * (level + 1))
+    if isinstance(value, dict):
+        items = [f"{inner}{json.dumps(key)}: {_pretty(item, indent, level + 1)}" for key, item in value.items()]
+        brackets = "{}"
+    else:
+        items = [f"{inner}{_pretty(item, indent, level + 1)}" for item in value]
+        brackets = "[]"
+    return brackets[0] + "\n" + ",\n".join(items) + "\n" + " " * (indent * level) + brackets[1]
+
+
 def dumps_json(value: Problem | Sequence[Problem], indent: int | None = 1) -> str:
-    """JSON text of a ``(system, action)`` pair (or a bare system), or of a list of them."""
-    return json.dumps(_problems_to_value(value), indent=indent, allow_nan=False) + "\n"
+    """JSON text of a ``(system, action)`` pair (or a bare system), or of a list of them.
+
+    ``indent=None`` gives one line; otherwise objects are indented and numeric
+    arrays kept on one line each.
+    """
+    data = _problems_to_value(value)
+    text = json.dumps(data, allow_nan=False) if indent is None else _pretty(data, indent)
+    return text + "\n"
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
 
 
 def _write_atomically(path: str | os.PathLike[str], write: Callable[[IO[bytes]], None]) -> None:
@@ -342,6 +372,7 @@ def _write_atomically(path: str | os.PathLike[str], write: Callable[[IO[bytes]],
     folder = os.path.dirname(os.path.abspath(path))
     handle, temporary = tempfile.mkstemp(dir=folder, prefix=".jaxscore-", suffix=".tmp")
     try:
+        os.chmod(temporary, 0o666 & ~_umask())  # mkstemp makes 0600; give the usual permissions
         with os.fdopen(handle, "wb") as file:
             write(file)
         os.replace(temporary, path)

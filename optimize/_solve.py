@@ -1,0 +1,361 @@
+"""The action solver: an optax loop over :class:`ActionParams`, one jitted call per solve.
+
+Optax style: :func:`make_solver` closes over the hyperparameters and returns a
+:class:`Solver` of pure ``init(params, problem, weights) -> SolveState`` and
+``step(state, problem, weights) -> SolveState``; :func:`solve` runs ``step`` in a
+``jax.lax.while_loop``. Shapes never change between steps, so a step compiles once.
+
+Two phases in one loop:
+
+0. *feasibility*: minimize :func:`feasibility_penalty` until every barrier argument is
+   positive (every step is accepted);
+1. *barrier*: minimize ``-J`` (:mod:`optimize._objective`). A step that would make a
+   score non-positive (or anything non-finite) is rejected and the step scale halved,
+   so scores stay positive along the path once positive.
+
+The optimizer state is re-initialized when the phase changes (L-BFGS memory belongs
+to one function). Gradients are sanitized (non-finite entries set to 0) before they
+reach the optimizer, so no NaN ever enters its state.
+
+Methods: ``"lbfgs"`` (``optax.lbfgs`` with its zoom line search; default, converges in
+far fewer steps here, see docs/optimize.md) and ``"adam"`` (``optax.adam`` with a
+cosine-decayed learning rate). jaxopt is not used.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from jaxtyping import Array, Bool, Float, Int
+
+from jaxscore._scores import scores as exact_scores
+from jaxscore._types import Action, Scores
+
+from ._frames import ActionParams, params_to_action
+from ._objective import (
+    ScoreTerms,
+    Weights,
+    feasibility_penalty,
+    feasible,
+    objective_from_terms,
+    terms_at,
+)
+from .goal import ActionProblem, goal_inclusion, rank_tolerance
+
+
+class RESULTS:
+    """Status codes of :func:`solve` (lineax style); ``MESSAGES[code]`` explains each."""
+
+    successful = 0
+    """All scores positive, goal realized, converged."""
+    max_steps_reached = 1
+    """All scores positive and goal realized, but not converged within ``max_steps``."""
+    scores_negative = 2
+    """No action with every score positive was found; the best one is returned and
+    :attr:`Solution.negative` names the scores that stay non-positive."""
+    goal_infeasible = 3
+    """``G v = b_G`` contradicts ``N v = 0``: no motion satisfies both."""
+    goal_unrealizable = 4
+    """The goal is consistent, but no actuated velocity command can realize it."""
+
+
+MESSAGES = {
+    RESULTS.successful: "successful",
+    RESULTS.max_steps_reached: "max_steps_reached: scores positive and goal realized, not converged",
+    RESULTS.scores_negative: "scores_negative: no action with every score positive was found",
+    RESULTS.goal_infeasible: "goal_infeasible: G v = b_G contradicts the contact constraints N v = 0",
+    RESULTS.goal_unrealizable: "goal_unrealizable: no velocity command on the actuated coordinates realizes the goal",
+}
+
+# Loss of points the barrier phase never accepts (finite, so line searches can compare).
+_REJECTED_LOSS = 1e30
+
+
+class SolveState(NamedTuple):
+    """Loop state (a pytree of arrays; fixed shapes)."""
+
+    params: ActionParams
+    opt_state: Any
+    step: Int[Array, ""]
+    phase: Int[Array, ""]
+    """0 feasibility, 1 barrier."""
+    value: Float[Array, ""]
+    """Loss (of the current phase) at ``params``."""
+    scale: Float[Array, ""]
+    """Step multiplier, halved on each rejected step."""
+    stall: Int[Array, ""]
+    """Consecutive steps with relative loss change below ``rtol``."""
+    best_params: ActionParams
+    best_phase: Int[Array, ""]
+    best_value: Float[Array, ""]
+    done: Bool[Array, ""]
+
+
+class Solver(NamedTuple):
+    """A pure ``(init, step)`` pair with its hyperparameters closed over (optax style)."""
+
+    init: Callable[[ActionParams, ActionProblem, Weights], SolveState]
+    step: Callable[[SolveState, ActionProblem, Weights], SolveState]
+    max_steps: int
+
+
+class Solution(NamedTuple):
+    """Result of :func:`solve` (a pytree; vmap stacks every field)."""
+
+    action: Action
+    """The best action found."""
+    params: ActionParams
+    """Its parameters."""
+    scores: Scores
+    """Exact scores of ``action`` (:func:`jaxscore.scores`)."""
+    objective: Float[Array, ""]
+    """``J`` at ``action`` (``-inf`` when some score is non-positive)."""
+    status: Int[Array, ""]
+    """A :class:`RESULTS` code."""
+    negative: Bool[Array, " k"]
+    """Barrier arguments still non-positive: ``[crash, engage - n_min (l), stick (l), slide (l)]``."""
+    goal_included: Bool[Array, ""]
+    """Goal inclusion holds for ``action`` (rank test and residual)."""
+    goal_rank_gap: Int[Array, ""]
+    """``rank([N; C; G]) - rank([N; C])``."""
+    goal_residual: Float[Array, ""]
+    """Relative residual of the goal at the commanded motion."""
+    at_force_limit: Bool[Array, " n_af"]
+    """Force directions whose command sits at the budget (within 0.1%)."""
+    at_min_normal_force: Bool[Array, " l"]
+    """Contacts whose normal force sits at ``min_normal_force`` (within 0.1% of the force scale)."""
+    steps: Int[Array, ""]
+    converged: Bool[Array, ""]
+
+
+def _phase_loss(terms: ScoreTerms, weights: Weights, phase: Array) -> Array:
+    barrier = jnp.where(feasible(terms), -objective_from_terms(terms, weights), _REJECTED_LOSS)
+    return jnp.where(phase == 1, barrier, feasibility_penalty(terms))
+
+
+def _optax_promotion() -> Any:
+    # optax.lbfgs mixes int32 counters with int64/float arrays, which fails under
+    # jax_numpy_dtype_promotion='strict'; its internals get standard promotion.
+    return jax.numpy_dtype_promotion("standard")
+
+
+def _finite(tree: Any) -> Any:
+    return jax.tree.map(lambda x: jnp.where(jnp.isfinite(x), x, 0.0), tree)
+
+
+def _select(condition: Array, on_true: Any, on_false: Any) -> Any:
+    return jax.tree.map(lambda a, b: jnp.where(condition, a, b), on_true, on_false)
+
+
+def make_solver(
+    method: str = "lbfgs",
+    max_steps: int = 100,
+    learning_rate: float = 0.05,
+    rtol: float = 1e-9,
+    patience: int = 5,
+    memory_size: int = 10,
+) -> Solver:
+    """A :class:`Solver`.
+
+    Args:
+      method: ``"lbfgs"`` or ``"adam"``.
+      max_steps: step budget of one solve (static).
+      learning_rate: Adam's peak learning rate (cosine-decayed over ``max_steps``);
+        L-BFGS picks its own steps by line search.
+      rtol: converged after ``patience`` consecutive accepted barrier-phase steps whose
+        loss changes by less than ``rtol * (1 + |loss|)``.
+      patience: see ``rtol``.
+      memory_size: L-BFGS memory.
+    """
+    if method == "lbfgs":
+        optimizer = optax.lbfgs(memory_size=memory_size)
+    elif method == "adam":
+        schedule = optax.cosine_decay_schedule(learning_rate, max(max_steps, 1), alpha=1e-3)
+        optimizer = optax.with_extra_args_support(optax.adam(schedule))
+    else:
+        raise ValueError(f"method: expected 'lbfgs' or 'adam', got {method!r}")
+
+    def loss(params: ActionParams, problem: ActionProblem, weights: Weights, phase: Array) -> Array:
+        return _phase_loss(terms_at(params, problem, weights), weights, phase)
+
+    def init(params: ActionParams, problem: ActionProblem, weights: Weights) -> SolveState:
+        terms = terms_at(params, problem, weights)
+        phase = feasible(terms).astype(jnp.int32)
+        value = _phase_loss(terms, weights, phase)
+        dtype = value.dtype
+        with _optax_promotion():
+            opt_state = optimizer.init(params)
+        return SolveState(
+            params=params,
+            opt_state=opt_state,
+            step=jnp.zeros((), jnp.int32),
+            phase=phase,
+            value=value,
+            scale=jnp.ones((), dtype),
+            stall=jnp.zeros((), jnp.int32),
+            best_params=params,
+            best_phase=phase,
+            best_value=value,
+            done=jnp.zeros((), bool),
+        )
+
+    def step(state: SolveState, problem: ActionProblem, weights: Weights) -> SolveState:
+        phase = state.phase
+
+        def value_fn(p: ActionParams) -> Array:
+            return loss(p, problem, weights, phase)
+
+        value, grad = jax.value_and_grad(value_fn)(state.params)
+        grad = _finite(grad)._replace(base=jnp.zeros_like(state.params.base))
+        with _optax_promotion():
+            updates, opt_state = optimizer.update(
+                grad, state.opt_state, state.params, value=value, grad=grad, value_fn=value_fn
+            )
+        updates = jax.tree.map(lambda u: state.scale * u, _finite(updates))
+        candidate = optax.apply_updates(state.params, updates)._replace(base=state.params.base)
+
+        terms = terms_at(candidate, problem, weights)
+        now_feasible = feasible(terms)
+        candidate_value = _phase_loss(terms, weights, phase)
+        accept = jnp.isfinite(candidate_value) & ((phase == 0) | now_feasible)
+        params = _select(accept, candidate, state.params)
+        opt_state = _select(accept, opt_state, state.opt_state)
+        scale = jnp.where(accept, jnp.minimum(1.0, 2.0 * state.scale), 0.5 * state.scale)
+
+        change = jnp.abs(candidate_value - state.value)
+        small = accept & (phase == 1) & (change <= rtol * (1.0 + jnp.abs(state.value)))
+        stall = jnp.where(small, state.stall + 1, jnp.where(accept, 0, state.stall))
+
+        enter = (phase == 0) & accept & now_feasible
+        new_phase = jnp.where(enter, 1, phase)
+        value = jnp.where(accept, candidate_value, state.value)
+        value = jnp.where(enter, _phase_loss(terms, weights, new_phase), value)
+        with _optax_promotion():
+            fresh = optimizer.init(params)
+        opt_state = _select(enter, fresh, opt_state)
+
+        better = (new_phase > state.best_phase) | ((new_phase == state.best_phase) & (value < state.best_value))
+        better = better & accept
+        done = (stall >= patience) | (scale < 1e-8)
+        return SolveState(
+            params=params,
+            opt_state=opt_state,
+            step=state.step + 1,
+            phase=new_phase,
+            value=value,
+            scale=scale,
+            stall=jnp.where(enter, 0, stall),
+            best_params=_select(better, params, state.best_params),
+            best_phase=jnp.where(better, new_phase, state.best_phase),
+            best_value=jnp.where(better, value, state.best_value),
+            done=done & ~enter,
+        )
+
+    return Solver(init=init, step=step, max_steps=int(max_steps))
+
+
+_DEFAULT_SOLVER = None
+
+
+def default_solver() -> Solver:
+    """The solver :func:`solve` uses when none is given (``make_solver()``)."""
+    global _DEFAULT_SOLVER
+    if _DEFAULT_SOLVER is None:
+        _DEFAULT_SOLVER = make_solver()
+    return _DEFAULT_SOLVER
+
+
+def _raise_if_failed(status: np.ndarray) -> None:
+    codes = np.atleast_1d(np.asarray(status))
+    failed = [int(c) for c in codes if int(c) not in (RESULTS.successful, RESULTS.max_steps_reached)]
+    if failed:
+        raise RuntimeError(f"optimize.solve failed: {MESSAGES[failed[0]]}")
+
+
+def finish(params: ActionParams, problem: ActionProblem, weights: Weights, steps: Array, converged: Array) -> Solution:
+    """Exact scores, goal check, active constraints and status of ``params``."""
+    system = problem.system
+    action = params_to_action(params, problem)
+    terms = terms_at(params, problem, weights)
+    exact = exact_scores(system, action)
+    # Exact arguments (the surrogate crash is a lower bound; report the true score).
+    args = terms.barrier_args.at[0].set(exact.crash)
+    negative = terms.barrier_mask & (args <= 0)
+    all_positive = ~jnp.any(negative)
+    included, rank_gap, residual = goal_inclusion(system, action, problem.goal_matrix, problem.goal_rhs)
+    dtype = args.dtype
+    goal_bad = problem.goal_residual > rank_tolerance(dtype)
+    status = jnp.where(converged, RESULTS.successful, RESULTS.max_steps_reached)
+    status = jnp.where(all_positive & included, status, RESULTS.scores_negative)
+    status = jnp.where(problem.goal_realizable, status, RESULTS.goal_unrealizable)
+    status = jnp.where(goal_bad, RESULTS.goal_infeasible, status).astype(jnp.int32)
+    limit = problem.force_limit
+    at_limit = jnp.isfinite(limit) & (jnp.abs(action.b_D) >= 0.999 * jnp.where(jnp.isfinite(limit), limit, 1.0))
+    at_min = system.active & (exact.engage - problem.min_normal_force <= 1e-3 * terms.force_scale)
+    value = jnp.where(all_positive, objective_from_terms(terms, weights), -jnp.inf)
+    return Solution(
+        action=action,
+        params=params,
+        scores=exact,
+        objective=value,
+        status=status,
+        negative=negative,
+        goal_included=included,
+        goal_rank_gap=rank_gap,
+        goal_residual=residual,
+        at_force_limit=at_limit,
+        at_min_normal_force=at_min,
+        steps=steps,
+        converged=converged,
+    )
+
+
+def solve(
+    problem: ActionProblem,
+    init_params: ActionParams,
+    weights: Weights = Weights(),
+    solver: Solver | None = None,
+    throw: bool = False,
+) -> Solution:
+    """Maximize the objective from ``init_params``: one pure, jittable, vmappable call.
+
+    Args:
+      problem: the action problem (:func:`optimize.goal.make_problem`).
+      init_params: start (:func:`optimize._frames.random_params` or
+        :func:`optimize._frames.params_from_action`).
+      weights: objective weights.
+      solver: :func:`make_solver` result (default L-BFGS, 100 steps).
+      throw: raise (at run time, also under ``jit``) when the status is a failure
+        (not ``successful`` or ``max_steps_reached``).
+
+    Returns:
+      A :class:`Solution` with the best action found and its exact scores.
+
+    Examples:
+      >>> import jax, jax.numpy as jnp, jaxscore
+      >>> from optimize.goal import make_problem
+      >>> from optimize._frames import random_params
+      >>> system, _ = jaxscore.builders.planar_block(alpha=0.0, p_x=0.0)
+      >>> problem = make_problem(system, jnp.array([[1.0, 0, 0, 0, 0]]), jnp.array([1.0]), force_limit=50.0)
+      >>> solution = solve(problem, random_params(problem, jax.random.key(0), jnp.array([10.0])))
+      >>> int(solution.status) == RESULTS.successful, bool(solution.goal_included)
+      (True, True)
+    """
+    solver = default_solver() if solver is None else solver
+
+    def cond(state: SolveState) -> Array:
+        return (state.step < solver.max_steps) & ~state.done
+
+    def body(state: SolveState) -> SolveState:
+        return solver.step(state, problem, weights)
+
+    state = jax.lax.while_loop(cond, body, solver.init(init_params, problem, weights))
+    converged = state.done & (state.best_phase == 1)
+    solution = finish(state.best_params, problem, weights, state.step, converged)
+    if throw:
+        jax.debug.callback(_raise_if_failed, solution.status)
+    return solution

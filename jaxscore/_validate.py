@@ -109,7 +109,7 @@ def _raise_first(bad: np.ndarray, batch_ndim: int, field: str, names: Names, des
 
 
 def _check_finite(array: np.ndarray, batch_ndim: int, field: str, names: Names) -> None:
-    _raise_first(~np.isfinite(array), batch_ndim, field, names, lambda where: f"expected a finite number, got {array[where]}")
+    _raise_first(~np.isfinite(array), batch_ndim, field, names, lambda where: f"expected a finite number, got {array[where]!s}")
 
 
 def check_system_values(
@@ -132,7 +132,7 @@ def check_system_values(
         raise ValueError(f"{system_name}.n_actuated: expected 0 <= n_actuated <= n = {n}, got {int(n_actuated)}")
     for field, array in (("jacobian", jacobian), ("mu", mu), ("slide_direction", slide_direction), ("external_force", external_force)):
         _check_finite(array, batch_ndim, field, names)
-    _raise_first(mu < 0, batch_ndim, "mu", names, lambda where: f"expected >= 0, got {mu[where]}")
+    _raise_first(mu < 0, batch_ndim, "mu", names, lambda where: f"expected >= 0, got {mu[where]!s}")
     # Only active sliding contacts use their direction (eq. 7); sticking ones may hold anything finite.
     norm = np.linalg.norm(slide_direction, axis=-1)
     tolerance = unit_tolerance(slide_direction.dtype)
@@ -170,7 +170,7 @@ def check_action_values(
             names,
             lambda where, matrix=matrix: (
                 f"acts on unactuated coordinate {where[-1]} (the first n - n_a = {n_unactuated} columns must be 0), "
-                f"got {matrix[where]}"
+                f"got {matrix[where]!s}"
             ),
         )
 

@@ -13,6 +13,7 @@ paper uses (``Row(N)``, ``Null(Lambda_bar)``) is represented by its projector.
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
@@ -33,6 +34,42 @@ def pinv(a: Float[Array, "m n"]) -> Float[Array, "n m"]:
 def row_space_projector(a: Float[Array, "m n"]) -> Float[Array, "n n"]:
     """Orthogonal projector ``A^+ A`` onto the row space of ``a`` (``Row(A)^T Row(A)``)."""
     return pinv(a) @ a
+
+
+@jax.custom_jvp
+def psd_range_projector(gram: Float[Array, "k k"], cutoff: Float[Array, ""]) -> Float[Array, "k k"]:
+    """Projector onto the span of the eigenvectors of a symmetric PSD ``G`` whose
+    eigenvalues exceed the absolute ``cutoff``.
+
+    Used for ``K K^+`` through ``G = K K^T``: an absolute cutoff (a scale of the
+    problem, not ``G``'s own largest eigenvalue) keeps rounding-level ``K`` (a null
+    space that is empty up to rounding) from being read as a full-rank one.
+    Custom JVP: ``dP = (I - P) dG G^+ + G^+ dG (I - P)`` (constant rank), so the
+    gradient never goes through eigenvectors and stays finite at repeated eigenvalues.
+    """
+    projector, _ = _psd_range_projector_and_pinv(gram, cutoff)
+    return projector
+
+
+def _psd_range_projector_and_pinv(gram: Array, cutoff: Array) -> tuple[Array, Array]:
+    eigenvalues, eigenvectors = jnp.linalg.eigh(gram)
+    kept = eigenvalues > cutoff
+    weights = jnp.where(kept, 1.0, 0.0)
+    inverse = jnp.where(kept, 1.0 / jnp.where(kept, eigenvalues, 1.0), 0.0)
+    projector = (eigenvectors * weights[None, :]) @ eigenvectors.T
+    pseudo_inverse = (eigenvectors * inverse[None, :]) @ eigenvectors.T
+    return projector, pseudo_inverse
+
+
+@psd_range_projector.defjvp
+def _psd_range_projector_jvp(primals: tuple[Array, Array], tangents: tuple[Array, Array]) -> tuple[Array, Array]:
+    gram, cutoff = primals
+    gram_dot, _ = tangents  # the cutoff is a rank decision: no derivative
+    gram_dot = (gram_dot + gram_dot.T) / 2
+    projector, pseudo_inverse = _psd_range_projector_and_pinv(jax.lax.stop_gradient(gram), jax.lax.stop_gradient(cutoff))
+    complement = jnp.eye(gram.shape[0], dtype=gram.dtype) - projector
+    half = complement @ gram_dot @ pseudo_inverse
+    return projector, half + half.T
 
 
 def rank_from_projector(projector: Float[Array, "n n"]) -> Array:

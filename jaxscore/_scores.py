@@ -12,7 +12,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from . import _linalg
-from ._nominal import natural_constraint, natural_constraint_mask, nominal_forces
+from ._nominal import natural_constraint, natural_constraint_mask, nominal_forces, velocity_constraint
 from ._types import Action, ContactSystem, Scores
 
 
@@ -69,9 +69,17 @@ def local_velocity_command(system: ContactSystem, action: Action, contact: Array
     local_jacobian = system.jacobian[contact]  # M_i
     free = local_jacobian @ null_projector  # K: same column space as M_i Null(Lambda_bar) (eq. 27)
     commanded = local_jacobian @ particular
-    local = commanded - free @ (_linalg.pinv(free) @ commanded)  # eq. (28)
+    range_projector = _linalg.psd_range_projector(free @ free.T, _gram_cutoff(free, jnp.sum(local_jacobian**2)))
+    local = commanded - range_projector @ commanded  # eq. (28): (I - K K^+) M_i Lambda_bar^+ b
     scale = _linalg.safe_norm(local_jacobian.reshape(-1)) * _linalg.safe_norm(particular)
     return local, scale
+
+
+def _gram_cutoff(free: Array, scale_squared: Array) -> Array:
+    """Absolute eigenvalue cutoff for ``K K^T``: the rank tolerance times the squared
+    size ``K`` would have if its null-space part were a full projector."""
+    d, columns = free.shape
+    return _linalg.rank_rtol(free.dtype, d, columns) * scale_squared
 
 
 def slide_score_from_local(local_velocity: Float[Array, " d"], scale: Float[Array, ""], mu: Array) -> Array:
@@ -89,8 +97,70 @@ def slide_score_from_local(local_velocity: Float[Array, " d"], scale: Float[Arra
     return cos_cone - ratio
 
 
+def local_velocity_commands(system: ContactSystem, action: Action) -> tuple[Array, Array]:
+    """``v_L*`` of eq. (28) for every contact at once, from one factorization of ``Lambda``.
+
+    Same quantity as :func:`local_velocity_command` (eq. 28 as written, one
+    ``Lambda_bar^+`` per contact), rearranged so all contacts share ``Lambda^+``.
+    Removing contact i's normal row ``e_i`` from ``Lambda`` frees its right-hand
+    side ``t``: the least-squares solutions of ``Lambda_bar`` are those of
+    ``Lambda v = b + t e_i`` with ``t`` chosen by least squares. With leverage
+    ``h_i = (Lambda Lambda^+)_ii`` and full residual ``r = b - Lambda Lambda^+ b``:
+
+    * ``h_i = 1`` (the row is independent of the others): ``t`` is free, and the set
+      is ``Lambda^+ b + span(g_i) + Null(Lambda)``, ``g_i = Lambda^+ e_i``;
+    * ``h_i < 1`` (the row is implied by the others): ``t* = -r_i / (1 - h_i)``, and
+      the set is ``Lambda^+ b + t* g_i + Null(Lambda)``.
+
+    So ``v* = (I - K K^+) M_i p_i`` with ``p_i`` the particular point and
+    ``K = M_i [I - Lambda^+ Lambda, g_i (only if h_i = 1)]``, which spans the same
+    image as ``M_i Null(Lambda_bar)`` (eq. 27). It applies to sliding contacts (one
+    normal row removed); entries of other contacts are computed but meaningless.
+
+    Returns ``(v* (l, d), scale (l,))`` with ``scale = |M_i|_F |p_i|`` (see
+    :func:`slide_score_from_local`).
+    """
+    l, d, n = system.jacobian.shape
+    n_av = action.C.shape[0]
+    stacked, rhs = velocity_constraint(system, action)
+    stacked_pinv = _linalg.pinv(stacked)
+    particular = stacked_pinv @ rhs
+    residual = rhs - stacked @ particular
+    null_projector = jnp.eye(n, dtype=stacked.dtype) - stacked_pinv @ stacked
+    normal_rows = n_av + d * jnp.arange(l)  # row of contact i's normal in Lambda
+    direction = stacked_pinv[:, normal_rows].T  # g_i = Lambda^+ e_i, (l, n)
+    leverage = jnp.sum(stacked[normal_rows, :] * direction, axis=1)  # (Lambda Lambda^+)_ii
+    implied = 1.0 - leverage  # |(I - Lambda Lambda^+) e_i|^2
+    independent = implied <= jnp.sqrt(jnp.finfo(stacked.dtype).eps)
+    shift = jnp.where(independent, 0.0, _linalg.safe_divide(-residual[normal_rows], jnp.where(independent, 0.0, implied)))
+    point = particular[None, :] + shift[:, None] * direction  # p_i, (l, n)
+    jacobian = system.jacobian
+    commanded = jnp.einsum("ldn,ln->ld", jacobian, point)
+    free_direction = jnp.where(independent[:, None], jnp.einsum("ldn,ln->ld", jacobian, direction), 0.0)
+    free = jnp.concatenate([jacobian @ null_projector, free_direction[:, :, None]], axis=2)  # K, (l, d, n+1)
+
+    # (I - K K^+) through the d x d Gram K K^T: same range, and a d x d eigh is
+    # several times cheaper than an SVD of K on CPU.
+    gram = jnp.einsum("lij,lkj->lik", free, free)
+    scale_squared = jnp.sum(jacobian**2, axis=(1, 2)) + jnp.sum(free_direction**2, axis=1)
+    cutoff = jax.vmap(_gram_cutoff)(free, scale_squared)
+    range_projector = jax.vmap(_linalg.psd_range_projector)(gram, cutoff)
+    local = commanded - jnp.einsum("lij,lj->li", range_projector, commanded)  # eq. (28)
+    scale = _linalg.safe_norm(jacobian.reshape(l, d * n)) * _linalg.safe_norm(point)
+    return local, scale
+
+
 def slide_score(system: ContactSystem, action: Action) -> Float[Array, " l"]:
-    """Sliding score (eq. 33) for every contact (masked later to sliding ones)."""
+    """Sliding score (eq. 33) for every contact (meaningful for sliding ones; masked in :func:`scores`)."""
+    local, scale = local_velocity_commands(system, action)
+    return jax.vmap(slide_score_from_local)(local, scale, system.mu)
+
+
+def slide_score_literal(system: ContactSystem, action: Action) -> Float[Array, " l"]:
+    """Eq. (33) with ``v_L*`` from eq. (28) as written (one ``Lambda_bar^+`` per contact).
+
+    Slower twin of :func:`slide_score`, kept as the readable statement of the paper.
+    """
 
     def one(contact: Array) -> Array:
         local, scale = local_velocity_command(system, action, contact)

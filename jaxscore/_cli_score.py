@@ -274,7 +274,8 @@ def _read_mjcf_input(args: argparse.Namespace) -> _Inputs:
 def _read_block_input() -> _Inputs:
     from .builders import planar_block
 
-    system, action = _numpy_tree(planar_block(alpha=0.0, p_x=0.0))
+    # Compiled: op-by-op the builder takes seconds on a cold process.
+    system, action = _numpy_tree(jax.jit(lambda: planar_block(alpha=0.0, p_x=0.0))())
     return _Inputs.from_problems([(system, action)], ["system"], False, title="system  (built-in planar block, alpha = 0, p_x = 0)")
 
 

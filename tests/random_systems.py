@@ -253,7 +253,7 @@ def random_pair(rng: np.random.Generator, shape: Shape) -> tuple[System, Action]
 
 def random_group(rng: np.random.Generator, shape: Shape, count: int, accept=None) -> list[tuple[System, Action]]:
     """``count`` random pairs of one shape; ``accept(system, action) -> bool`` filters
-    (e.g. on ``reference.rank_margin``)."""
+    (e.g. on ``reference.rank_margins``)."""
     pairs = []
     while len(pairs) < count:
         pair = random_pair(rng, shape)

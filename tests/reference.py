@@ -223,12 +223,27 @@ def local_velocity_command(s: dict, a: dict, i: int) -> tuple[np.ndarray, float]
     m_i = s["jacobian"][i]
     k = m_i @ null_basis(lam_bar, n)  # K = M_i Null(Lambda_bar) (eq. 27)
     commanded = m_i @ particular
-    if k.shape[1] == 0:
-        local = commanded
-    else:
-        local = (np.eye(m_i.shape[0]) - k @ pinv(k)) @ commanded  # eq. (28)
+    # K K^+ as the projector onto K's column space (eq. 28). K's rank is judged
+    # against |M_i|_2, the largest K can be (Null has orthonormal columns), not
+    # against K's own largest singular value: when M_i's rows lie in Row(Lambda_bar)
+    # the computed K is rounding noise, which a relative cut-off would invert.
+    basis = k_column_basis(k, m_i, rank_rtol(*lam_bar.shape))
+    local = commanded - basis @ (basis.T @ commanded)  # eq. (28)
     scale = float(np.linalg.norm(m_i) * np.linalg.norm(particular))
     return local, scale
+
+
+def k_column_basis(k: np.ndarray, m_i: np.ndarray, rtol: float) -> np.ndarray:
+    """Orthonormal basis of the column space of ``K = M_i Null(Lambda_bar)``, with
+    singular values below ``rtol * |M_i|_2`` counted as zero.
+
+    ``rtol`` is ``Lambda_bar``'s tolerance: the rounding error in ``K`` is that of
+    the computed ``Null(Lambda_bar)`` (relative size ~ ``n eps``) times ``|M_i|``."""
+    if k.shape[1] == 0:
+        return np.zeros((k.shape[0], 0))
+    u, sv, _ = np.linalg.svd(k, full_matrices=False)
+    cutoff = rtol * np.linalg.norm(m_i, 2)
+    return u[:, sv > cutoff]
 
 
 def slide_score_one(s: dict, a: dict, i: int) -> float:
@@ -280,37 +295,44 @@ def crash_stack(system, action) -> np.ndarray:
     return np.concatenate([a["C"], row_basis(natural_constraint_rows(s))], axis=0)
 
 
-def rank_margin(system, action) -> float:
+def rank_margins(system, action) -> tuple[float, float]:
     """How clear every rank decision of the reference is, for one system.
 
-    Over every matrix whose rank the scores depend on (``N``, ``Lambda``, each
-    ``Lambda_bar``, each ``K``, the force equalities), the smallest ratio
-    ``min(s_k / tol, tol / s_k)`` over singular values ``s_k`` relative to the
-    tolerance ``tol``. A margin of ``1e3`` means every singular value is at
-    least three orders of magnitude from its cut-off, so an implementation with
-    a slightly different cut-off or rounding makes the same decisions. Test
-    generators use it to reject near-ambiguous systems.
+    Over every matrix whose rank the scores depend on (``N``, ``Lambda``,
+    ``[C; Row(N)]``, the force equalities, each ``Lambda_bar`` and each ``K``),
+    with ``tol`` its cut-off and ``s_k`` its singular values relative to the size
+    they are judged against, returns ``(kept, dropped)``: the smallest ``s_k / tol``
+    over the values counted as nonzero and the smallest ``tol / s_k`` over those
+    counted as zero (``inf`` when there are none). ``kept = 1e3`` means every
+    nonzero singular value is at least 1000 times its cut-off, so a different
+    cut-off or rounding makes the same decisions; exact redundancies (face
+    contacts, duplicates) give rounding-level ``s_k``, usually with ``dropped``
+    between 10 and 1e3. Test generators use them to reject near-ambiguous systems.
     """
     s, a = _as_numpy(system, action)
     n = s["jacobian"].shape[-1]
-    matrices = [natural_constraint_rows(s), force_equalities(s, a)[0]]
-    matrices.append(np.concatenate([a["C"], matrices[0]], axis=0))
-    matrices.append(crash_stack(system, action))
+    natural = natural_constraint_rows(s)
+    matrices = [natural, force_equalities(s, a)[0], np.concatenate([a["C"], natural], axis=0), crash_stack(system, action)]
+    matrices = [(mat, None, rank_rtol(*mat.shape)) for mat in matrices]
     for i in range(s["jacobian"].shape[0]):
         if s["active"][i] and s["sliding"][i]:
             others = natural_constraint_rows(s, exclude=i)
             lam_bar = np.concatenate([a["C"], others], axis=0)
-            matrices.append(lam_bar)
-            matrices.append(s["jacobian"][i] @ null_basis(lam_bar, n))
-    margin = np.inf
-    for mat in matrices:
+            matrices.append((lam_bar, None, rank_rtol(*lam_bar.shape)))
+            # K is judged against |M_i|_2 with Lambda_bar's tolerance, as in k_column_basis.
+            k = s["jacobian"][i] @ null_basis(lam_bar, n)
+            matrices.append((k, np.linalg.norm(s["jacobian"][i], 2), rank_rtol(*lam_bar.shape)))
+    kept = dropped = np.inf
+    for mat, size, tol in matrices:
         if 0 in mat.shape:
             continue
         sv = np.linalg.svd(mat, compute_uv=False)
-        if sv[0] == 0:
+        size = sv[0] if size is None else size
+        if size == 0:
             continue
-        rel = sv / sv[0]
-        tol = rank_rtol(*mat.shape)
-        ratios = np.where(rel > tol, rel / tol, tol / np.maximum(rel, 1e-300))
-        margin = min(margin, float(ratios.min()))
-    return margin
+        rel = sv / size
+        if np.any(rel > tol):
+            kept = min(kept, float(np.min(rel[rel > tol]) / tol))
+        if np.any(rel <= tol):
+            dropped = min(dropped, float(tol / max(np.max(rel[rel <= tol]), 1e-300)))
+    return kept, dropped

@@ -79,14 +79,35 @@ def padded_size(size: int, devices: int, chunk_size: int | None) -> int:
     return per_device * devices
 
 
-def _pad(leaf: jax.Array, padded: int) -> jax.Array:
+def _pad_leaf(leaf: jax.Array, padded: int) -> jax.Array:
     # Copies of element 0, not zeros: a zero Jacobian is a degenerate system, and
-    # padding must never be what makes a batch slow or non-finite.
-    missing = padded - leaf.shape[0]
-    if missing == 0:
-        return leaf
-    filler = jnp.broadcast_to(leaf[:1], (missing, *leaf.shape[1:]))
-    return jnp.concatenate([leaf, filler], axis=0)
+    # padding must never be what makes a batch slow or non-finite. A gather, not
+    # concatenate(broadcast): XLA's SPMD partitioner shards a gather's output
+    # directly but replicates the broadcast first (an "involuntary full
+    # rematerialization" warning).
+    size = leaf.shape[0]
+    index = jnp.where(jnp.arange(padded) < size, jnp.arange(padded), 0)
+    return jnp.take(leaf, index, axis=0)
+
+
+@functools.lru_cache(maxsize=32)
+def _placer(mesh: Mesh) -> Callable[[Any, int], Any]:
+    """Pads a tree to ``padded`` and places it sharded along ``"batch"``.
+
+    Jitted over the whole tree: one small compile per shape, where eager padding
+    and ``jax.device_put`` compile a few programs per leaf.
+    """
+    sharding = NamedSharding(mesh, PartitionSpec(BATCH_AXIS))
+
+    def place(tree: Any, padded: int) -> Any:
+        return jax.tree_util.tree_map(lambda leaf: _pad_leaf(leaf, padded), tree)
+
+    return jax.jit(place, static_argnums=1, out_shardings=sharding)
+
+
+@functools.partial(jax.jit, static_argnums=1)
+def _unpad(tree: Any, size: int) -> Any:
+    return jax.tree_util.tree_map(lambda leaf: leaf[:size], tree)
 
 
 @functools.lru_cache(maxsize=128)
@@ -119,6 +140,13 @@ def _compiled(fn: Callable[..., Any], mesh: Mesh, chunk_size: int | None) -> Cal
         return jax.shard_map(per_device, mesh=mesh, in_specs=specs, out_specs=spec, check_vma=False)(*batched_args)
 
     return run
+
+
+def _is_placed(leaf: Any, sharding: NamedSharding) -> bool:
+    """Whether a concrete array already lies as ``sharding`` says (tracers: unknown, so no)."""
+    if isinstance(leaf, jax.core.Tracer) or not isinstance(leaf, jax.Array):
+        return False
+    return leaf.sharding.is_equivalent_to(sharding, leaf.ndim)
 
 
 def sharded_map(
@@ -169,13 +197,13 @@ def sharded_map(
         return jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
 
     padded = padded_size(size, devices, chunk_size)
-    args = jax.tree_util.tree_map(lambda leaf: _pad(jnp.asarray(leaf), padded), batched_args)
+    args = jax.tree_util.tree_map(jnp.asarray, batched_args)
     sharding = NamedSharding(mesh, PartitionSpec(BATCH_AXIS))
-    args = jax.device_put(args, sharding)
+    placed = all(_is_placed(leaf, sharding) for leaf in jax.tree_util.tree_leaves(args))
+    if padded != size or not placed:
+        args = _placer(mesh)(args, padded)
     out = _compiled(fn, mesh, chunk_size)(*args)
-    if padded == size:
-        return out
-    return jax.tree_util.tree_map(lambda leaf: leaf[:size], out)
+    return out if padded == size else _unpad(out, size)
 
 
 def _check_batched(systems: ContactSystem, actions: Action) -> None:

@@ -1,0 +1,65 @@
+"""The sharded path on several (host) devices equals the single-device path.
+
+XLA fixes the device count at start-up, so the check runs in a subprocess with
+``--xla_force_host_platform_device_count=4`` (the rest of the suite keeps one
+device); tests/sharding_check.py does the work and prints JSON.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+HERE = Path(__file__).resolve().parent
+
+
+@pytest.fixture(scope="module")
+def report() -> dict:
+    env = dict(os.environ)
+    env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=4").strip()
+    env["JAX_PLATFORMS"] = "cpu"
+    done = subprocess.run(
+        [sys.executable, str(HERE / "sharding_check.py")],
+        env=env, capture_output=True, text=True, timeout=300, cwd=HERE.parent,
+    )
+    assert done.returncode == 0, done.stderr[-4000:]
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def test_four_host_devices(report):
+    assert report["device_count"] == 4
+
+
+def test_sharded_equals_single_device(report):
+    # max_difference is |sharded - single| / (1 + |single|), the worst over all leaves.
+    cases = report["cases"]
+    assert len(cases) == 6
+    for case in cases:
+        tolerance = 1e-12 if case["dtype"] == "float64" else 1e-5
+        assert case["max_difference"] <= tolerance, case
+        assert case["finite"], case
+
+
+def test_uneven_sizes_keep_every_element(report):
+    for case in report["cases"]:
+        assert case["crash_shape"] == [case["size"]], case
+
+
+def test_result_is_spread_over_the_mesh(report):
+    # Even batches come back sharded over the "batch" axis; uneven ones are sliced
+    # after the sharded computation, which XLA may lay out differently.
+    for case in report["cases"]:
+        if case["size"] == 16 and case["mesh"] == "4":
+            assert case["result_devices"] == 4, case
+        if case["size"] == 16 and case["mesh"] == "2x2":
+            assert case["result_devices"] == 4, case  # 2 shards, each on 2 replicas
+
+
+def test_gradient_equals_single_device(report):
+    assert report["gradient"]["norm"] > 1e-3
+    assert report["gradient"]["max_difference"] <= 1e-12

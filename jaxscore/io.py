@@ -83,10 +83,20 @@ def _object(value: Any, name: str, required: Sequence[str], optional: Sequence[s
     return value
 
 
+_NUMBER_TYPES = frozenset((int, float))
+
+
+def _only_numbers(item: Any) -> bool:
+    """Whether ``item`` is a number or nested lists of numbers (fast path: no names built)."""
+    if type(item) is list:
+        return all(type(x) in _NUMBER_TYPES for x in item) or all(type(x) is list and _only_numbers(x) for x in item)
+    return type(item) in _NUMBER_TYPES
+
+
 def _numbers(value: Any, name: str) -> np.ndarray:
     """A rectangular nested list of JSON numbers as a float64 array (booleans and strings refused).
 
-    Hand-walked because ``np.array`` silently turns ``true`` and ``"1.5"`` into numbers.
+    Hand-checked because ``np.array`` silently turns ``true`` and ``"1.5"`` into numbers.
     """
 
     def walk(item: Any, where: str) -> None:
@@ -96,7 +106,8 @@ def _numbers(value: Any, name: str) -> np.ndarray:
         elif isinstance(item, bool) or not isinstance(item, (int, float)):
             raise ValueError(f"{name}{where}: expected a number, got {_json_type(item)}")
 
-    walk(value, "")
+    if not _only_numbers(value):
+        walk(value, "")  # finds and names the offender
     try:
         return np.array(value, dtype=np.float64)
     except ValueError:

@@ -11,6 +11,7 @@ anything is printed, so an error prints one line on stderr and nothing on stdout
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import importlib
 import json
 import math
@@ -179,11 +180,20 @@ def _shape_title(name: str, system: ContactSystem, action: Action) -> str:
 # --------------------------------------------------------------------------- inputs
 
 
+@dataclasses.dataclass(frozen=True)
 class _Inputs:
-    """What to score: shape groups, per-system display names, modes and titles."""
+    """What to score, and how to show it."""
 
-    def __init__(self, groups: list[tuple[ContactSystem, Action, np.ndarray]], names: list[str], is_list: bool, modes: list[list[str]], titles: list[str]):
-        self.groups, self.names, self.is_list, self.modes, self.titles = groups, names, is_list, modes, titles
+    groups: list[tuple[ContactSystem, Action, np.ndarray]]
+    """Stacked shape groups with the input indices of their members (see :func:`group_by_shape`)."""
+    names: list[str]
+    """Per system, what errors call it: ``system`` or ``systems[i]``."""
+    is_list: bool
+    """Whether the output is a list (a JSON list or an NPZ batch was read)."""
+    modes: list[list[str]]
+    """Per system, per contact: ``stick``, ``slide`` or ``off`` (inactive)."""
+    titles: list[str]
+    """Per system, the table's header line."""
 
     @classmethod
     def from_problems(cls, problems: list[tuple[ContactSystem, Action]], names: list[str], is_list: bool, title: str | None = None) -> _Inputs:
@@ -263,11 +273,7 @@ def _read_mjcf_input(args: argparse.Namespace) -> _Inputs:
         raise CliError("--mjcf needs jaxscore.mjx.system_from_mjcf, which this jaxscore.mjx does not define yet")
     system = _numpy_tree(system_from_mjcf(args.mjcf, actuated, modes, default_mode=args.default_mode, qpos=qpos))
     _validate.validate_system(system)
-    try:
-        action_value = json.loads(io._read_text(args.action))
-    except json.JSONDecodeError as error:
-        raise ValueError(f"{args.action}: malformed JSON: {error.msg} at line {error.lineno} column {error.colno}") from None
-    action = io.action_from_dict(action_value, system, "action")
+    action = io.read_action_json(args.action, system)
     return _Inputs.from_problems([(system, action)], ["system"], False, title=f"system  ({args.mjcf})")
 
 

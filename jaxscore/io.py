@@ -224,17 +224,22 @@ def system_from_dict(value: Any, name: str = "system", extra_keys: Sequence[str]
     return system, action
 
 
+def _decode(text: str, source: str) -> Any:
+    """``json.loads`` with a one-line, located error."""
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as error:
+        raise ValueError(f"{source}: malformed JSON: {error.msg} at line {error.lineno} column {error.colno}") from None
+    except RecursionError:
+        raise ValueError(f"{source}: malformed JSON: nested too deeply") from None
+
+
 def parse_json(text: str, source: str = "<json>", extra_keys: Sequence[str] = ()) -> tuple[list[tuple[ContactSystem, Action | None]], bool]:
     """Parse JSON text into ``(problems with numpy leaves, whether the top level is a list)``.
 
     Systems of a list are named ``systems[i]`` in errors, a lone one ``system``.
     """
-    try:
-        value = json.loads(text)
-    except json.JSONDecodeError as error:
-        raise ValueError(f"{source}: malformed JSON: {error.msg} at line {error.lineno} column {error.colno}") from None
-    except RecursionError:
-        raise ValueError(f"{source}: malformed JSON: nested too deeply") from None
+    value = _decode(text, source)
     if isinstance(value, list):
         if not value:
             raise ValueError(f"{source}: expected a system object or a non-empty list of them, got []")
@@ -248,6 +253,14 @@ def _read_text(path: str | os.PathLike[str]) -> str:
             return file.read()
     except UnicodeDecodeError:
         raise ValueError(f"{os.fspath(path)}: malformed JSON: not UTF-8 text") from None
+
+
+def read_action_json(path: str | os.PathLike[str], system: ContactSystem, name: str = "action") -> Action:
+    """Read a file holding one JSON ``"action"`` object (``C``, ``b_C``, ``D``, ``b_D``) for ``system``.
+
+    Leaves are float64 numpy arrays.
+    """
+    return action_from_dict(_decode(_read_text(path), os.fspath(path)), system, name)
 
 
 def _to_jax(problem: tuple[ContactSystem, Action | None], dtype: Any) -> Problem:

@@ -317,15 +317,16 @@ def action_to_dict(action: Action) -> dict[str, Any]:
     return {field: _floats(getattr(action, field)) for field in NPZ_ACTION_KEYS}
 
 
-def system_to_dict(system: ContactSystem, action: Action | None = None) -> dict[str, Any]:
+def system_to_dict(system: ContactSystem, action: Action | None = None, name: str = "system") -> dict[str, Any]:
     """One (unbatched) system, and its action if given, as a JSON-ready dict.
 
     Sticking contacts get no ``slide_direction`` (they don't use one); active
-    contacts no ``active`` key. Validates first, so what is written reads back.
+    contacts no ``active`` key. Validates first (errors call it ``name``), so
+    what is written reads back.
     """
-    _validate.validate_system(system)
+    _validate.validate_system(system, name)
     if np.asarray(system.jacobian).ndim != 3:
-        raise ValueError(f"system.jacobian: expected one system, shape (l, d, n), got {np.shape(system.jacobian)}; write batches with save_npz")
+        raise ValueError(f"{name}.jacobian: expected one system, shape (l, d, n), got {np.shape(system.jacobian)}; write batches with save_npz")
     contacts = []
     jacobian, mu, direction = _floats(system.jacobian), _floats(system.mu), _floats(system.slide_direction)
     for index, (slides, is_active) in enumerate(zip(np.asarray(system.sliding).tolist(), np.asarray(system.active).tolist())):
@@ -341,7 +342,7 @@ def system_to_dict(system: ContactSystem, action: Action | None = None) -> dict[
         "external_force": _floats(system.external_force),
     }
     if action is not None:
-        _validate.validate_action(system, action)
+        _validate.validate_action(system, action, f"{name}.action")
         result["action"] = action_to_dict(action)
     return result
 
@@ -352,7 +353,10 @@ def _problems_to_value(value: Problem | Sequence[Problem]) -> Any:
     if isinstance(value, ContactSystem):
         return system_to_dict(value)
     items = list(value)
-    return [system_to_dict(*item) if isinstance(item, tuple) else system_to_dict(item) for item in items]
+    return [
+        system_to_dict(*item, name=f"systems[{index}]") if isinstance(item, tuple) else system_to_dict(item, name=f"systems[{index}]")
+        for index, item in enumerate(items)
+    ]
 
 
 def _is_numeric(value: Any) -> bool:

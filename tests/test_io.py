@@ -133,6 +133,8 @@ def test_writers_leave_nothing_on_error(tmp_path):
         io.save_json(target, (bad, action))
     with pytest.raises(ValueError, match=re.escape("systems[0].mu[0]: expected >= 0")):
         io.save_npz(tmp_path / "out.npz", bad, action)
+    with pytest.raises(ValueError, match=re.escape("systems[1].action.C: expected shape (1, 5) (n_av, n), got (1, 4)")):
+        io.save_json(target, [(system, action), (system, dataclasses.replace(action, C=action.C[:, :4]))])
     assert target.read_text() == "previous"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out.json"]  # no temporaries, no partial npz
 

@@ -41,6 +41,7 @@ Single-instance; batch with ``jax.vmap``.
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import jax
@@ -92,10 +93,8 @@ class ForceCommand(NamedTuple):
 class ForceConstraints(NamedTuple):
     """The QP's data: ``lambda = lambda_0 + G b_D`` and rows ``rows @ b_D <= bound``."""
 
-    lambda_0: Float[Array, "l d"]
-    """Contact forces at ``b_D = 0``."""
-    gain: Float[Array, "l d n_af"]
-    """``d lambda / d b_D``."""
+    response: "ForceResponse"
+    """Contact forces as a function of ``b_D``, and the commands in equilibrium."""
     rows: Float[Array, "p n_af"]
     """Inequality rows (unused ones are zero with bound 1)."""
     bound: Float[Array, " p"]
@@ -104,20 +103,55 @@ class ForceConstraints(NamedTuple):
     """Which rows are real constraints."""
 
 
-def force_response(system: ContactSystem, action: Action) -> tuple[Array, Array]:
-    """``(lambda_0 (l, d), G (l, d, n_af))`` with ``lambda = lambda_0 + G b_D``.
+class ForceResponse(NamedTuple):
+    """How the least-norm contact forces depend on the force command."""
 
-    Both from one pseudo-inverse of the force equalities' matrix (eqs. 7, 8, 10):
-    the least-norm solution is linear in the right-hand side ``[-F; b_D; 0]``.
+    lambda_0: Float[Array, "l d"]
+    """Contact forces at ``b_D = 0``."""
+    gain: Float[Array, "l d n_af"]
+    """``d lambda / d b_D``: ``lambda = lambda_0 + gain @ b_D``."""
+    equilibrium_offset: Float[Array, " n_af"]
+    """``b_p``: the least-norm command for which the force equalities hold exactly."""
+    equilibrium_basis: Float[Array, "n_af n_af"]
+    """``Z``: projector onto the commands that keep them holding; every equilibrium
+    command is ``b_p + Z w`` (``Z = I`` when every command is in equilibrium)."""
+
+
+def force_response(system: ContactSystem, action: Action) -> ForceResponse:
+    """Contact forces as an affine function of ``b_D``, and the commands in equilibrium.
+
+    One pseudo-inverse of the force equalities' matrix ``A`` (eqs. 7, 8, 10) gives
+    both: the least-norm solution ``A^+ [-F; b_D; 0]`` is linear in the right-hand
+    side, and its residual ``(I - A A^+)(r_0 + B b_D)`` is affine in ``b_D`` too.
+    When the system is over-determined for some commands (e.g. a force-controlled
+    direction the contacts leave free must balance exactly), only commands on an
+    affine subspace have an exact equilibrium; the QP is solved on it.
     """
     l, d, n = system.jacobian.shape
     n_af = action.D.shape[0]
+    dtype = system.jacobian.dtype
     matrix, rhs = force_equalities(system, action)
     matrix_pinv = _linalg.pinv(matrix)
     rhs_without_command = rhs.at[n : n + n_af].set(0.0)
     lambda_0 = (matrix_pinv @ rhs_without_command)[: l * d].reshape(l, d)
     gain = matrix_pinv[: l * d, n : n + n_af].reshape(l, d, n_af)
-    return lambda_0, gain
+
+    # Residual r(b) = P (r_0 + B b), P = I - A A^+, B selects the force-control rows.
+    outside = jnp.eye(matrix.shape[0], dtype=dtype) - matrix @ matrix_pinv
+    residual_gain = outside[:, n : n + n_af]
+    residual_0 = outside @ rhs_without_command
+    # residual_gain is a projector's columns: its singular values are O(1) or rounding
+    # noise, so rank is decided with an absolute cutoff (a relative one, as in pinv,
+    # would invert pure noise when every command is in equilibrium).
+    cutoff = float(jnp.finfo(dtype).eps) ** 0.5
+    if n_af == 0:
+        return ForceResponse(lambda_0, gain, jnp.zeros(0, dtype), jnp.zeros((0, 0), dtype))
+    largest = jax.lax.stop_gradient(jnp.linalg.svd(residual_gain, compute_uv=False)[0])
+    rtol = jnp.minimum(cutoff / jnp.maximum(largest, cutoff), 1.0)
+    residual_gain_pinv = jnp.linalg.pinv(residual_gain, rtol=rtol)
+    offset = -residual_gain_pinv @ residual_0
+    basis = jnp.eye(n_af, dtype=dtype) - residual_gain_pinv @ residual_gain
+    return ForceResponse(lambda_0, gain, offset, basis)
 
 
 def _cone_directions(d: int, friction_facets: int, dtype: jnp.dtype) -> tuple[Array, float]:
@@ -145,7 +179,8 @@ def force_constraints(
     l, d, _ = system.jacobian.shape
     n_af = action.D.shape[0]
     dtype = system.jacobian.dtype
-    lambda_0, gain = force_response(system, action)
+    response = force_response(system, action)
+    lambda_0, gain = response.lambda_0, response.gain
     min_normal = jnp.broadcast_to(jnp.asarray(min_normal_force, dtype), (l,))
 
     # eq. (5) with a margin: -lambda_n <= -n_min.
@@ -170,14 +205,14 @@ def force_constraints(
     if max_force is not None:
         budget = jnp.broadcast_to(jnp.asarray(max_force, dtype), (n_af,))
         eye = jnp.eye(n_af, dtype=dtype)
+        finite = jnp.isfinite(budget)  # an infinite budget is no constraint
         rows += [eye, -eye]
-        bounds += [budget, budget]
-        used += [jnp.ones(2 * n_af, bool)]
+        bounds += [jnp.where(finite, budget, 1.0)] * 2
+        used += [finite, finite]
     rows_all = jnp.concatenate(rows, axis=0)
     used_all = jnp.concatenate(used)
     return ForceConstraints(
-        lambda_0=lambda_0,
-        gain=gain,
+        response=response,
         rows=jnp.where(used_all[:, None], rows_all, 0.0),
         bound=jnp.where(used_all, jnp.concatenate(bounds), 1.0),
         used=used_all,
@@ -265,6 +300,9 @@ def _normalize(rows: Array, bound: Array, used: Array) -> tuple[Array, Array, Ar
     return unit_rows, scaled_bound, scale
 
 
+# Jitted here (it composes with an outer jit/vmap/grad): run eagerly, the interior
+# point loops and pinvs dispatch op by op and a single call takes tens of seconds.
+@functools.partial(jax.jit, static_argnames=("friction_facets",))
 def force_command(
     system: ContactSystem,
     action: Action,
@@ -287,7 +325,8 @@ def force_command(
         must carry, in force units; a scalar or one per contact ``(l,)``.
       friction_facets: facets of the inscribed friction pyramid of spatial
         contacts (ignored when planar: the planar cone is exact). Static.
-      max_force: optional budget ``|b_D|_inf <= max_force`` (scalar or ``(n_af,)``).
+      max_force: optional budget ``|b_D|_inf <= max_force`` (scalar or ``(n_af,)``;
+        ``inf`` entries impose nothing, so one compiled function serves both).
 
     Returns:
       A :class:`ForceCommand`. Where the constraints can't be met, ``feasible`` is
@@ -315,13 +354,18 @@ def force_command(
     constraints = force_constraints(system, action, min_normal_force, friction_facets, max_force)
     rows, bound, used = constraints.rows, constraints.bound, constraints.used
 
+    response = constraints.response
+
     def contact_force_at(b_D: Array) -> Array:
-        return constraints.lambda_0 + constraints.gain @ b_D
+        return response.lambda_0 + response.gain @ b_D
 
     def violation_at(b_D: Array) -> Array:
         return jnp.maximum(jnp.max(jnp.where(used, rows @ b_D - bound, 0.0)), 0.0)
 
-    unit_rows, scaled_bound, scale = _normalize(rows, bound, used)
+    # Solve over equilibrium commands b = b_p + Z w; |w|^2 = |b - b_p|^2 + |(I - Z) w|^2
+    # and b_p is orthogonal to range(Z), so min |w|^2 gives min |b|^2 with (I - Z) w = 0.
+    offset, basis = response.equilibrium_offset, response.equilibrium_basis
+    unit_rows, scaled_bound, scale = _normalize(rows @ basis, bound - rows @ offset, used)
     tol = 10.0 * eps**0.5  # relative to `scale`, in the normalized problem
 
     if n_af == 0:
@@ -369,7 +413,7 @@ def force_command(
             )
         )
         solved = jnp.logical_and(can_meet, optimal)
-        b_D = scale * jnp.where(solved, x, phase1_b)
+        b_D = offset + basis @ (scale * jnp.where(solved, x, phase1_b))
         status = jnp.where(solved, SOLVED, jnp.where(can_meet, NOT_CONVERGED, INFEASIBLE))
 
     # Equilibrium: the contact forces are exact only if the force equalities hold.

@@ -4,7 +4,9 @@ or (with no input) the built-in planar block.
 Many systems of mixed sizes are grouped by shape ``(l, d, n, n_a, n_av)``; each
 group is stacked and scored by one compiled ``jit(vmap(...))`` (in chunks of
 :data:`CHUNK_SIZE`, the last padded, so still one compilation per group), and
-results go back in input order. Everything is read, validated and scored before
+results go back in input order. Batch lengths are rounded up to a power of two
+(padding with copies of a real system), so JAX's persistent compilation cache
+(``JAX_COMPILATION_CACHE_DIR``) serves later runs on other files too. Everything is read, validated and scored before
 anything is printed, so an error prints one line on stderr and nothing on stdout.
 """
 
@@ -89,7 +91,7 @@ def score_groups(
     outputs = []
     for systems, actions, indices in groups:
         size = len(indices)
-        length = min(size, CHUNK_SIZE)
+        length = min(1 << (size - 1).bit_length(), CHUNK_SIZE)  # next power of two: few distinct programs
         pieces = []
         for start in range(0, size, length):
             stop = min(start + length, size)

@@ -198,7 +198,7 @@ def test_mixed_sizes_in_input_order_one_compilation_per_group(capsys, monkeypatc
     code, out, err = run_cli(capsys, "--json", path)
     assert code == 0 and err == ""
     groups = 4
-    assert len(calls) == groups and sum(calls) == 200  # one call per shape group...
+    assert calls == [64] * groups  # one call per shape group (50 systems each, padded to 64)...
     assert original._cache_size() == compiled + groups  # ... and one compilation each (batch sizes seen nowhere else)
     results = parse_one_json_value(out)
     assert len(results) == 200

@@ -168,7 +168,9 @@ def sharded_map(
         all local devices (:func:`default_mesh`).
       chunk_size: elements evaluated at once per device; ``None`` evaluates each
         device's whole share in one ``vmap``. Bounds memory for large batches
-        (see docs/scaling.md).
+        (see docs/scaling.md). Capped at a device's share of the batch; the
+        batch is padded to a multiple of ``devices * chunk_size``, so a chunk
+        size that divides the share wastes nothing.
 
     Returns:
       ``fn``'s output pytree with a leading axis ``B`` on every leaf, sharded
@@ -196,6 +198,9 @@ def sharded_map(
         shapes = jax.eval_shape(jax.vmap(fn), *batched_args)
         return jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
 
+    if chunk_size is not None:
+        # A chunk larger than a device's share would only add padding.
+        chunk_size = min(chunk_size, math.ceil(size / devices))
     padded = padded_size(size, devices, chunk_size)
     args = jax.tree_util.tree_map(jnp.asarray, batched_args)
     sharding = NamedSharding(mesh, PartitionSpec(BATCH_AXIS))

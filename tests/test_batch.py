@@ -54,10 +54,10 @@ def test_batch_scores_float32():
     assert_trees_equal(got, _reference_scores(systems, actions), atol=1e-5)
 
 
-@pytest.mark.parametrize("size", [1])
+@pytest.mark.parametrize("size", [6])
 def test_uneven_batch_is_padded_not_dropped(size):
     systems, actions = planar_batch(size, seed=3)
-    got = batch_scores(systems, actions, chunk_size=4)  # pads to 4 or 8
+    got = batch_scores(systems, actions, chunk_size=4)  # pads to 8
     assert got.crash.shape == (size,) and got.engage.shape == (size, 3)
     assert_trees_equal(got, _reference_scores(systems, actions), atol=1e-12)
 
@@ -126,6 +126,12 @@ def test_compiled_program_is_reused(batch13):
 )
 def test_padded_size(size, devices, chunk, want):
     assert padded_size(size, devices, chunk) == want
+
+
+def test_chunk_larger_than_batch_adds_no_padding():
+    x = jnp.arange(5.0)
+    assert sharded_map(jnp.sin, x, chunk_size=1000).shape == (5,)
+    np.testing.assert_array_equal(np.asarray(sharded_map(jnp.sin, x, chunk_size=1000)), np.asarray(jnp.sin(x)))
 
 
 def test_mismatched_leading_axes_name_the_leaf():

@@ -6,8 +6,10 @@ group is stacked and scored by one compiled ``jit(vmap(...))`` (in chunks of
 :data:`CHUNK_SIZE`, the last padded, so still one compilation per group), and
 results go back in input order. Batch lengths are rounded up to a power of two
 (padding with copies of a real system), so JAX's persistent compilation cache
-(``JAX_COMPILATION_CACHE_DIR``) serves later runs on other files too. Everything is read, validated and scored before
-anything is printed, so an error prints one line on stderr and nothing on stdout.
+(``JAX_COMPILATION_CACHE_DIR``) serves later runs on other files too.
+
+Everything is read, validated and scored before anything is printed, so an error
+prints one line on stderr and nothing on stdout.
 """
 
 from __future__ import annotations
@@ -115,7 +117,10 @@ def _check_finite(group_output: tuple[Scores, Nominal], indices: np.ndarray, nam
 
 
 def results_as_dicts(
-    groups: Sequence[tuple[ContactSystem, Action, np.ndarray]], outputs: Sequence[tuple[Scores, Nominal]], total: int, names: Sequence[str]
+    groups: Sequence[tuple[ContactSystem, Action, np.ndarray]],
+    outputs: Sequence[tuple[Scores, Nominal]],
+    total: int,
+    names: Sequence[str],
 ) -> list[dict[str, Any]]:
     """Per-system JSON-ready results (issue #2 item 5 layout), in input order."""
     results: list[dict[str, Any]] = [{} for _ in range(total)]
@@ -171,7 +176,8 @@ def format_table(results: Sequence[dict[str, Any]], modes: Sequence[Sequence[str
 
 
 def _modes(system: ContactSystem) -> list[str]:
-    return [("slide" if slides else "stick") if is_active else "off" for slides, is_active in zip(np.asarray(system.sliding).tolist(), np.asarray(system.active).tolist())]
+    sliding, active = np.asarray(system.sliding).tolist(), np.asarray(system.active).tolist()
+    return [("slide" if slides else "stick") if is_active else "off" for slides, is_active in zip(sliding, active)]
 
 
 def _shape_title(name: str, system: ContactSystem, action: Action) -> str:
@@ -198,8 +204,10 @@ class _Inputs:
     """Per system, the table's header line."""
 
     @classmethod
-    def from_problems(cls, problems: list[tuple[ContactSystem, Action]], names: list[str], is_list: bool, title: str | None = None) -> _Inputs:
-        titles = [title if title is not None else _shape_title(name, *problem) for name, problem in zip(names, problems)]
+    def from_problems(
+        cls, problems: list[tuple[ContactSystem, Action]], names: list[str], is_list: bool, title: str | None = None
+    ) -> _Inputs:
+        titles = [title or _shape_title(name, *problem) for name, problem in zip(names, problems)]
         return cls(group_by_shape(problems), names, is_list, [_modes(system) for system, _ in problems], titles)
 
 
@@ -284,11 +292,13 @@ def _read_block_input() -> _Inputs:
 
     # Compiled: op-by-op the builder takes seconds on a cold process.
     system, action = _numpy_tree(jax.jit(lambda: planar_block(alpha=0.0, p_x=0.0))())
-    return _Inputs.from_problems([(system, action)], ["system"], False, title="system  (built-in planar block, alpha = 0, p_x = 0)")
+    title = "system  (built-in planar block, alpha = 0, p_x = 0)"
+    return _Inputs.from_problems([(system, action)], ["system"], False, title=title)
 
 
 def _read_inputs(args: argparse.Namespace) -> _Inputs:
-    mjcf_only = [flag for flag, value in (("--actuated", args.actuated), ("--modes", args.modes), ("--qpos", args.qpos), ("--action", args.action)) if value is not None]
+    scene_flags = {"--actuated": args.actuated, "--modes": args.modes, "--qpos": args.qpos, "--action": args.action}
+    mjcf_only = [flag for flag, value in scene_flags.items() if value is not None]
     if args.mjcf is not None:
         if args.file is not None:
             raise CliError("give either FILE or --mjcf, not both")
@@ -324,18 +334,31 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
             "With no FILE, score the built-in planar block (alpha = 0, p_x = 0). See docs/cli.md."
         ),
     )
-    parser.add_argument("file", nargs="?", metavar="FILE", help="systems: .json (one or a list; - reads stdin) or .npz batch")
+    parser.add_argument(
+        "file", nargs="?", metavar="FILE", help="systems: .json (one or a list; - reads stdin) or .npz batch"
+    )
     parser.add_argument("--json", action="store_true", help="print exactly one JSON value instead of a table")
-    parser.add_argument("--x64", action=argparse.BooleanOptionalAction, default=True, help="compute in float64 (default) or float32")
+    parser.add_argument(
+        "--x64", action=argparse.BooleanOptionalAction, default=True, help="compute in float64 (default) or float32"
+    )
     parser.add_argument("--x32", dest="x64", action="store_false", help="same as --no-x64")
     parser.add_argument(
-        "--progress", action=argparse.BooleanOptionalAction, default=None, help="progress bar on stderr (default: on a terminal, for runs over 1 s)"
+        "--progress",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="progress bar on stderr (default: on a terminal, for runs over 1 s)",
     )
     scene = parser.add_argument_group("MuJoCo scenes (through jaxscore.mjx)")
     scene.add_argument("--mjcf", metavar="FILE.xml", help="score the contacts of an MJCF scene instead of FILE")
-    scene.add_argument("--actuated", action="append", metavar="NAMES", help="comma-separated actuated joint names (or dof indices)")
-    scene.add_argument("--modes", action="append", metavar="NAME=MODE,...", help="contact modes by geom/body name: stick or slide")
-    scene.add_argument("--default-mode", choices=io.MODES, default="stick", help="mode of contacts --modes does not name (default stick)")
+    scene.add_argument(
+        "--actuated", action="append", metavar="NAMES", help="comma-separated actuated joint names (or dof indices)"
+    )
+    scene.add_argument(
+        "--modes", action="append", metavar="NAME=MODE,...", help="contact modes by geom/body name: stick or slide"
+    )
+    scene.add_argument(
+        "--default-mode", choices=io.MODES, default="stick", help="mode of contacts --modes does not name (default stick)"
+    )
     scene.add_argument("--qpos", nargs="+", metavar="Q", help="generalized positions (numbers, space- or comma-separated)")
     scene.add_argument("--action", metavar="FILE.json", help="the HFVC action: a JSON object with C, b_C, D, b_D")
     parser.set_defaults(func=run)

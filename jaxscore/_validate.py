@@ -206,14 +206,19 @@ def validate_system(system: ContactSystem, name: str = "system") -> None:
     arrays = _system_arrays(system, name)
     jacobian = arrays["jacobian"]
     if jacobian.ndim < 3:
-        raise ValueError(f"{name}.jacobian: expected shape (l, d, n) (with optional leading batch axes), got {_shape_text(jacobian.shape)}")
+        raise ValueError(
+            f"{name}.jacobian: expected shape (l, d, n) (with optional leading batch axes), got {_shape_text(jacobian.shape)}"
+        )
     if not np.issubdtype(jacobian.dtype, np.floating):
         raise ValueError(f"{name}.jacobian: expected a floating dtype, got {jacobian.dtype}")
     batch = tuple(jacobian.shape[:-3])
     batch_symbols = tuple(f"B{i}" for i in range(len(batch))) if len(batch) > 1 else ("B",) * len(batch)
     l, d, n = jacobian.shape[-3:]
     if d not in (2, 3):
-        raise ValueError(f"{name}.jacobian: expected d = 2 (planar) or 3 (spatial) rows per contact, shape (l, d, n), got {_shape_text(jacobian.shape)}")
+        raise ValueError(
+            f"{name}.jacobian: expected d = 2 (planar) or 3 (spatial) rows per contact, shape (l, d, n), "
+            f"got {_shape_text(jacobian.shape)}"
+        )
     expected = {
         "sliding": ((l,), ("l",), np.bool_),
         "mu": ((l,), ("l",), jacobian.dtype),
@@ -271,12 +276,15 @@ def validate_action(system: ContactSystem, action: Action, name: str = "action")
         matrix, vector = arrays[matrix_field], arrays[vector_field]
         if matrix.ndim != len(batch) + 2:
             raise ValueError(
-                f"{name}.{matrix_field}: expected shape {_symbols_text(batch_symbols + (rows, 'n'))} with n = {n}, got {_shape_text(matrix.shape)}"
+                f"{name}.{matrix_field}: expected shape {_symbols_text(batch_symbols + (rows, 'n'))} with n = {n}, "
+                f"got {_shape_text(matrix.shape)}"
             )
         count = matrix.shape[-2]
         check_shape(matrix, batch + (count, n), batch_symbols + (rows, "n"), f"{name}.{matrix_field}")
         check_shape(vector, batch + (count,), batch_symbols + (rows,), f"{name}.{vector_field}")
     for field, array in arrays.items():
         if array.dtype != jacobian.dtype:
-            raise ValueError(f"{name}.{field}: expected dtype {jacobian.dtype.name} (that of system.jacobian), got {array.dtype}")
+            raise ValueError(
+                f"{name}.{field}: expected dtype {jacobian.dtype.name} (that of system.jacobian), got {array.dtype}"
+            )
     check_action_values(arrays["C"], arrays["b_C"], arrays["D"], arrays["b_D"], system.n_actuated, array_names(name), name)

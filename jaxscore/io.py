@@ -66,7 +66,8 @@ def _json_type(value: Any) -> str:
         return "a boolean"
     if value is None:
         return "null"
-    return {dict: "an object", list: "a list", str: "a string", int: "a number", float: "a number"}.get(type(value), type(value).__name__)
+    names = {dict: "an object", list: "a list", str: "a string", int: "a number", float: "a number"}
+    return names.get(type(value), type(value).__name__)
 
 
 def _object(value: Any, name: str, required: Sequence[str], optional: Sequence[str]) -> dict[str, Any]:
@@ -130,7 +131,9 @@ def _action_from_json(value: Any, n: int, n_actuated: int, name: str) -> Action:
         if matrix.size == 0 and matrix.ndim == 1:  # [] means no rows
             matrix = matrix.reshape(0, n)
         if matrix.ndim != 2:
-            raise ValueError(f"{name}.{matrix_field}: expected a matrix of shape ({rows}, n) with n = {n} (or []), got shape {matrix.shape}")
+            raise ValueError(
+                f"{name}.{matrix_field}: expected a matrix of shape ({rows}, n) with n = {n} (or []), got shape {matrix.shape}"
+            )
         _validate.check_shape(matrix, (matrix.shape[0], n), (rows, "n"), f"{name}.{matrix_field}")
         fields[matrix_field] = matrix
         fields[vector_field] = _shaped(action[vector_field], (matrix.shape[0],), (rows,), f"{name}.{vector_field}")
@@ -185,7 +188,9 @@ def system_from_dict(value: Any, name: str = "system", extra_keys: Sequence[str]
         mu.append(_shaped(contact["mu"], (), (), f"{where}.mu"))
         if mode == "slide":
             if "slide_direction" not in contact:
-                raise ValueError(f"{where}.slide_direction: missing (required for a sliding contact), expected shape ({d - 1},) (d-1,)")
+                raise ValueError(
+                    f"{where}.slide_direction: missing (required for a sliding contact), expected shape ({d - 1},) (d-1,)"
+                )
             slide_direction.append(_shaped(contact["slide_direction"], (d - 1,), ("d-1",), f"{where}.slide_direction"))
         else:
             if "slide_direction" in contact:
@@ -234,7 +239,9 @@ def _decode(text: str, source: str) -> Any:
         raise ValueError(f"{source}: malformed JSON: nested too deeply") from None
 
 
-def parse_json(text: str, source: str = "<json>", extra_keys: Sequence[str] = ()) -> tuple[list[tuple[ContactSystem, Action | None]], bool]:
+def parse_json(
+    text: str, source: str = "<json>", extra_keys: Sequence[str] = ()
+) -> tuple[list[tuple[ContactSystem, Action | None]], bool]:
     """Parse JSON text into ``(problems with numpy leaves, whether the top level is a list)``.
 
     Systems of a list are named ``systems[i]`` in errors, a lone one ``system``.
@@ -326,7 +333,9 @@ def system_to_dict(system: ContactSystem, action: Action | None = None, name: st
     """
     _validate.validate_system(system, name)
     if np.asarray(system.jacobian).ndim != 3:
-        raise ValueError(f"{name}.jacobian: expected one system, shape (l, d, n), got {np.shape(system.jacobian)}; write batches with save_npz")
+        raise ValueError(
+            f"{name}.jacobian: expected one system, shape (l, d, n), got {np.shape(system.jacobian)}; write batches with save_npz"
+        )
     contacts = []
     jacobian, mu, direction = _floats(system.jacobian), _floats(system.mu), _floats(system.slide_direction)
     for index, (slides, is_active) in enumerate(zip(np.asarray(system.sliding).tolist(), np.asarray(system.active).tolist())):

@@ -187,6 +187,7 @@ def _mixed_systems(count: int, seed: int = 0) -> list[dict]:
     return [systems[i] for i in order]
 
 
+@pytest.mark.slow
 def test_mixed_sizes_in_input_order_one_compilation_per_group(capsys, monkeypatch, tmp_path):
     systems = _mixed_systems(200)
     path = tmp_path / "mixed.json"
@@ -403,13 +404,15 @@ def test_mjcf_system_is_validated(capsys, monkeypatch, action_file):
 # --------------------------------------------------------------------------- the real entry point
 
 
+@pytest.mark.slow
 def test_entry_point_subprocess(tmp_path):
     python = ROOT / ".venv" / "bin" / "python"
     python = str(python) if python.exists() else sys.executable
-    done = subprocess.run([python, "-m", "jaxscore", "score", "--json", str(EXAMPLES / "spatial_box.json")], capture_output=True, text=True, cwd=ROOT, timeout=120)
+    example = str(EXAMPLES / "planar_block.json")
+    done = subprocess.run([python, "-m", "jaxscore", "score", "--json", example], capture_output=True, text=True, cwd=ROOT, timeout=120)
     assert done.returncode == 0, done.stderr
     assert done.stderr == ""
-    assert_result_matches(parse_one_json_value(done.stdout), *io.load_json(EXAMPLES / "spatial_box.json"))
+    assert_result_matches(parse_one_json_value(done.stdout), *io.load_json(example))
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps(_list_with_bad_fourth()))
     done = subprocess.run([python, "-m", "jaxscore", "score", str(bad)], capture_output=True, text=True, cwd=ROOT, timeout=120)

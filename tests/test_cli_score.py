@@ -130,6 +130,20 @@ def test_stdin(capsys, monkeypatch):
     assert_result_matches(parse_one_json_value(out), *io.load_json(EXAMPLES / "planar_block.json"))
 
 
+def test_inactive_contact_is_null_and_off(capsys, tmp_path):
+    value = json.loads((EXAMPLES / "planar_block.json").read_text())
+    value["contacts"][0]["active"] = False
+    path = tmp_path / "padded.json"
+    path.write_text(json.dumps(value))
+    code, out, _ = run_cli(capsys, "--json", path)
+    assert code == 0
+    result = parse_one_json_value(out)
+    assert result["contacts"][0] == {"engage": None, "stick": None, "slide": None}
+    assert_result_matches(result, *io.load_json(path))
+    code, table, _ = run_cli(capsys, path)
+    assert table.splitlines()[2].split() == ["0", "off", "—", "—", "—"]
+
+
 def test_x32_computes_in_float32_and_restores_x64(capsys, monkeypatch):
     seen = []
     original = _cli_score._score_batch

@@ -198,6 +198,9 @@ def _save_raw_npz(path, **changes):
         (dict(mu=np.full((32, 3), 0.3) - 0.5 * (np.arange(96).reshape(32, 3) == 31)), "systems[10].mu[1]: expected >= 0, got -0.2"),
         (dict(C=np.tile([[[1.0, 0.0, 0.0, 1.0, 0.0]]], (32, 1, 1))), "actions[0].C[0, 0]: acts on unactuated coordinate 0"),
         (dict(external_force=np.zeros((32, 4))), "systems.external_force: expected shape (32, 5) (B, n), got (32, 4)"),
+        (dict(n_actuated=np.asarray(6)), "systems.n_actuated: expected 0 <= n_actuated <= n = 5, got 6"),
+        (dict(b_D=np.full((32, 1), np.inf)), "actions[0].b_D[0]: expected a finite number, got inf"),
+        (dict(D=np.zeros((32, 0, 5)), b_D=np.zeros((32, 0))), "actions: expected n_av + n_af = n_a = 2 rows of C and D together, got 1 + 0 = 1"),
     ],
 )
 def test_npz_errors(tmp_path, changes, message):

@@ -1,0 +1,194 @@
+"""optimize: goal-compatible problem, the params <-> Action chart, the objective (no solves)."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxscore
+from optimize._frames import ActionParams, params_from_action, params_to_action, random_params
+from optimize._objective import Weights, crash_surrogate, objective, terms_at
+from optimize.goal import goal_inclusion, make_problem
+from optimize.random_problems import random_problem, to_problem
+
+GOAL_X = jnp.array([[1.0, 0.0, 0.0, 0.0, 0.0]])  # the block's v_x
+
+
+def block_problem(**kwargs):
+    system, _ = jaxscore.builders.planar_block(alpha=0.0, p_x=0.2)
+    return make_problem(system, GOAL_X, jnp.array([1.0]), **kwargs)
+
+
+def alpha_params(problem, alpha, u):
+    """Chart point whose C is the finger direction (cos a, sin a) (the block has r = n_a = 2)."""
+    c, s = jnp.cos(alpha), jnp.sin(alpha)
+    rotation = jnp.stack([jnp.stack([c, -s]), jnp.stack([s, c])])
+    return ActionParams(base=problem.basis.T @ rotation, skew=jnp.zeros((2, 2)), force=jnp.atleast_1d(u))
+
+
+def test_block_problem_dimensions():
+    problem = block_problem()
+    assert problem.n_av == 1 and int(problem.n_goal_rows) == 1
+    assert int(problem.n_compatible) == 2  # Null([N; G]) = {0}: every finger direction is compatible
+    assert bool(problem.goal_realizable)
+    np.testing.assert_allclose(problem.goal_velocity, [1.0, 0.0, 0.0, 1.0, 0.0], atol=1e-12)
+
+
+def test_bad_input_one_line_errors():
+    system, _ = jaxscore.builders.planar_block(alpha=0.0, p_x=0.0)
+    with pytest.raises(ValueError, match=r"^goal\.G: expected shape \(n_g, 5\)"):
+        make_problem(system, jnp.ones((1, 4)), jnp.ones(1))
+    with pytest.raises(ValueError, match=r"^goal\.b_G: expected shape \(1,\)"):
+        make_problem(system, GOAL_X, jnp.ones(2))
+    with pytest.raises(ValueError, match=r"^n_av: too large; at most 1"):
+        make_problem(system, GOAL_X, jnp.ones(1), n_av=2)
+    with pytest.raises(ValueError, match=r"^n_av: the goal needs at least"):
+        make_problem(system, GOAL_X, jnp.ones(1), n_av=0)
+    for error in (pytest.raises(ValueError),):
+        with error as info:
+            make_problem(system, jnp.ones((1, 4)), jnp.ones(1))
+        assert "\n" not in str(info.value)
+
+
+def test_unrealizable_goal_is_flagged():
+    """A finger touching nothing can't move a free block: consistent but unrealizable."""
+    system, _ = jaxscore.builders.planar_block(alpha=0.0, p_x=0.0)
+    free = jaxscore.builders.from_matrices(
+        system.jacobian[:1], ["stick"], 0.5, n_actuated=2, active=jnp.array([False])
+    )
+    problem = make_problem(free, GOAL_X, jnp.array([1.0]))
+    assert float(problem.goal_residual) < 1e-12 and not bool(problem.goal_realizable)
+
+
+def test_infeasible_goal_is_flagged_not_raised():
+    system, _ = jaxscore.builders.planar_block(alpha=0.0, p_x=0.0)
+    # The block can't move up while both ground contacts hold: v_y = 1 contradicts N v = 0.
+    problem = make_problem(system, jnp.array([[0.0, 1.0, 0.0, 0.0, 0.0]]), jnp.array([1.0]))
+    assert float(problem.goal_residual) > 0.1
+
+
+def _check_chart(problem, params):
+    action = params_to_action(params, problem)
+    n_u = problem.system.n - problem.system.n_actuated
+    rows = jnp.concatenate([action.C, action.D])
+    np.testing.assert_allclose(rows @ rows.T, np.eye(problem.system.n_actuated), atol=1e-10)
+    np.testing.assert_array_equal(np.asarray(rows[:, :n_u]), 0.0)
+    np.testing.assert_allclose(action.b_C, action.C @ problem.goal_velocity, atol=1e-12)
+    return action
+
+
+def test_chart_orthonormal_and_roundtrip():
+    problem = block_problem(force_limit=50.0)
+    params = random_params(problem, jax.random.key(3), b_D=jnp.array([-12.0]))
+    action = _check_chart(problem, params)
+    np.testing.assert_allclose(action.b_D, [-12.0], atol=1e-9)
+    back = params_to_action(params_from_action(problem, action, jax.random.key(9)), problem)
+    np.testing.assert_allclose(back.C, action.C, atol=1e-10)
+    np.testing.assert_allclose(back.b_D, action.b_D, atol=1e-9)
+
+
+def _random_problems(count, d, n_fingers, seed):
+    rng = np.random.default_rng(seed)
+    found = []
+    while len(found) < count:
+        p = random_problem(rng, d, n_fingers)
+        if p.n_av == (1 if d == 2 else 3):
+            found.append(p)
+    return found
+
+
+@pytest.mark.parametrize("d, n_fingers", [(2, 2), (3, 1)])
+def test_chart_realizes_goal_on_random_problems(d, n_fingers):
+    """Every chart point with S_crash > 0 includes the goal (rank test and residual)."""
+    problems = [to_problem(p) for p in _random_problems(4, d, n_fingers, seed=10 + d)]
+    stacked = jax.tree.map(lambda *x: jnp.stack(x), *problems)
+
+    def check(problem, key):
+        params = random_params(problem, key)
+        params = params._replace(skew=jax.random.normal(jax.random.fold_in(key, 1), params.skew.shape))
+        action = params_to_action(params, problem)
+        included, gap, residual = goal_inclusion(problem.system, action, problem.goal_matrix, problem.goal_rhs)
+        rows = jnp.concatenate([action.C, action.D])
+        return included, gap, residual, jaxscore.crash_score(problem.system, action), rows @ rows.T
+
+    keys = jax.random.split(jax.random.key(d), 4)
+    included, gap, residual, crash, gram = jax.jit(jax.vmap(check))(stacked, keys)
+    assert all(bool(p.goal_realizable) for p in problems)  # the generator redraws others
+    assert np.all(np.asarray(crash) > 1e-6), crash
+    assert np.all(np.asarray(included)), (gap, residual)
+    np.testing.assert_allclose(gram, np.broadcast_to(np.eye(gram.shape[-1]), gram.shape), atol=1e-9)
+
+
+def test_crash_surrogate_gap_shrinks_and_is_a_lower_bound():
+    problem = block_problem()
+    system = problem.system
+    alphas = jnp.linspace(-1.5, 1.5, 13)
+
+    def exact_and_surrogates(alpha):
+        C = jnp.stack([0.0, 0.0, 0.0, jnp.cos(alpha), jnp.sin(alpha)])[None, :]
+        action = jaxscore.Action(C=C, b_C=jnp.ones(1), D=C[:, ::-1], b_D=jnp.ones(1))
+        exact = jaxscore.crash_score(system, action)
+        return exact, jnp.stack([crash_surrogate(system, C, t) for t in (1e-1, 1e-2, 1e-3, 1e-4)])
+
+    exact, surrogate = jax.vmap(exact_and_surrogates)(alphas)
+    gap = np.asarray(exact[:, None] - surrogate)
+    assert np.all(gap >= -1e-12)  # a lower bound
+    assert np.all(np.diff(gap, axis=1) <= 1e-12)  # shrinks with the temperature
+    assert gap[:, -1].max() < 2e-2 and gap[:, -2].max() > gap[:, -1].max()
+
+
+def test_crash_surrogate_never_positive_where_sigma_min_is_zero():
+    problem = block_problem()
+    system = problem.system
+    # Pressing straight down: C in Row(N), S_crash = 0 (paper Fig. 8 at alpha = 90 deg).
+    C = jnp.array([[0.0, 0.0, 0.0, 0.0, 1.0]])
+    action = jaxscore.Action(C=C, b_C=jnp.zeros(1), D=jnp.array([[0.0, 0.0, 0.0, 1.0, 0.0]]), b_D=jnp.ones(1))
+    assert float(jaxscore.crash_score(system, action)) < 1e-7
+    for t in (1e-1, 1e-3, 1e-6):
+        assert float(crash_surrogate(system, C, t)) <= 0.0
+        grad = jax.grad(lambda c: crash_surrogate(system, c, t))(C)
+        assert np.all(np.isfinite(np.asarray(grad)))
+
+
+def test_objective_gradient_matches_finite_differences():
+    problem = block_problem(force_limit=50.0, min_normal_force=1.0)
+    weights = Weights(crash=1.0, engage=0.01, stick=0.01, slide=1.0)
+    params = alpha_params(problem, 0.1, -1.0)
+    assert np.isfinite(float(objective(params, problem, weights)))
+
+    def f(x, u):  # x rotates C through the Cayley parameter; u is the force parameter
+        skew = jnp.zeros((2, 2)).at[0, 1].set(x)
+        return objective(params._replace(skew=skew, force=jnp.atleast_1d(u)), problem, weights)
+
+    f = jax.jit(f)
+    g_x, g_u = jax.grad(f, argnums=(0, 1))(0.0, -1.0)
+    h = 1e-6
+    fd_x = (f(h, -1.0) - f(-h, -1.0)) / (2 * h)
+    fd_u = (f(0.0, -1.0 + h) - f(0.0, -1.0 - h)) / (2 * h)
+    assert abs(float(fd_x)) > 1e-3  # the test can fail: the objective does depend on x
+    np.testing.assert_allclose([g_x, g_u], [fd_x, fd_u], rtol=1e-5, atol=1e-7)
+    # Forward and reverse mode agree.
+    skew_f = lambda x: objective(params._replace(skew=x), problem, weights)  # noqa: E731
+    np.testing.assert_allclose(jax.jacfwd(skew_f)(params.skew), jax.jacrev(skew_f)(params.skew), atol=1e-9)
+
+
+def test_no_nan_gradients_on_degenerate_problems():
+    """Redundant contacts (a duplicated ground corner) and sigma_min = 0 at the start."""
+    system, _ = jaxscore.builders.planar_block(alpha=0.0, p_x=0.0)
+    duplicated = jaxscore.builders.from_matrices(
+        jnp.concatenate([system.jacobian, system.jacobian[:1]]),
+        ["slide", "slide", "stick", "slide"],
+        jnp.concatenate([system.mu, system.mu[:1]]),
+        n_actuated=2,
+        external_force=system.external_force,
+        slide_direction=jnp.ones((4, 1)),
+    )
+    problem = make_problem(duplicated, GOAL_X, jnp.array([1.0]), force_limit=50.0)
+    for alpha in (jnp.pi / 2, 0.0):  # pressing straight down (S_crash = 0), and along the goal
+        params = alpha_params(problem, alpha, 0.0)
+        terms = terms_at(params, problem, Weights())
+        assert all(np.all(np.isfinite(np.asarray(x))) for x in jax.tree.leaves(terms))
+        grads = jax.grad(objective)(params, problem, Weights(engage=0.1, stick=0.1, slide=1.0))
+        assert all(np.all(np.isfinite(np.asarray(x))) for x in jax.tree.leaves(grads))

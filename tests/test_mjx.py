@@ -226,21 +226,40 @@ def test_box_score_derivatives_in_qpos_match_finite_differences(box):
     assert abs(float(derivative[3])) > 1e-3
 
 
-@pytest.mark.parametrize("batch_shape", [(10,), (2, 3)])
-def test_vmap_over_qpos_equals_single_builds(box, batch_shape):
+def test_vmap_over_qpos_equals_single_builds(box):
     mj_model, _, build = box
-    count = int(np.prod(batch_shape))
+    count = 10  # the batch size of the finite-difference test: its compilation is reused
     fingers = np.stack([np.linspace(-0.1, 0.1, count), np.linspace(0.05, -0.05, count)], axis=1)
     qpos = np.stack([box_qpos(mj_model, yaw=0.1 * i, finger=fingers[i]) for i in range(count)])
-    batched_build = build
-    for _ in batch_shape:
-        batched_build = jax.vmap(batched_build)
-    batched = batched_build(jnp.asarray(qpos.reshape(*batch_shape, -1)))
-    for i in (0, count - 1):
+    batched = jax.vmap(build)(jnp.asarray(qpos))
+    assert batched.system.jacobian.shape == (count, 6, 3, 9)
+    for i in (0, 4, count - 1):
         single = build(jnp.asarray(qpos[i]))
-        index = np.unravel_index(i, batch_shape)
         for leaf_batch, leaf_single in zip(jax.tree_util.tree_leaves(batched), jax.tree_util.tree_leaves(single)):
-            np.testing.assert_allclose(np.asarray(leaf_batch[index]), np.asarray(leaf_single), atol=1e-12)
+            np.testing.assert_allclose(np.asarray(leaf_batch[i]), np.asarray(leaf_single), atol=1e-12)
+
+
+def test_from_forward_data_with_velocity_equals_qpos_build(box):
+    """``contact_system`` on (a batch of) ``mjx.forward`` data: the same system as
+    from ``qpos`` alone; ``F`` drops the Coriolis terms ``qvel`` brings."""
+    mj_model, model, build = box
+    mjx = jmjx.mjx
+
+    def forward_and_build(qpos, qvel):
+        # MJX itself needs JAX's standard promotion rules (this suite runs strict).
+        with jax.numpy_dtype_promotion("standard"), jax.numpy_rank_promotion("allow"):
+            data = mjx.forward(model, mjx.make_data(model).replace(qpos=qpos, qvel=qvel))
+        return jmjx.contact_system(model, data, BOX_ACTUATED, BOX_MODES, slide_velocity=box_slide_velocity()), data.qfrc_bias
+
+    qpos = np.stack([box_qpos(mj_model), box_qpos(mj_model, yaw=-0.4, finger=(0.1, 0.02))])
+    qvel = np.random.default_rng(0).normal(size=(2, mj_model.nv))
+    scenes, bias = jax.jit(jax.vmap(forward_and_build))(jnp.asarray(qpos), jnp.asarray(qvel))
+    gravity_only = -np.asarray(scenes.system.external_force[0][np.argsort(scenes.dof_order)])
+    assert np.max(np.abs(np.asarray(bias[0]) - gravity_only)) > 1e-3  # qvel made Coriolis terms
+    for i in range(2):
+        single = build(jnp.asarray(qpos[i]))
+        for leaf_batch, leaf_single in zip(jax.tree_util.tree_leaves(scenes), jax.tree_util.tree_leaves(single)):
+            np.testing.assert_allclose(np.asarray(leaf_batch[i]), np.asarray(leaf_single), atol=1e-10)
 
 
 # --------------------------------------------------------------------------- scene (a)
@@ -325,7 +344,8 @@ def test_tilt_scene_has_an_inactive_slot_and_padding_changes_no_score():
         slide_direction=jnp.concatenate([system.slide_direction, system.slide_direction[:1]]),
         active=jnp.array([True, True, False]),
     )
-    compact, with_padding = jaxscore.scores(system, action), jaxscore.scores(padded, action)
+    score = jax.jit(jaxscore.scores)
+    compact, with_padding = score(system, action), score(padded, action)
     assert float(compact.crash) == pytest.approx(float(with_padding.crash), abs=1e-12)
     np.testing.assert_allclose(np.asarray(with_padding.engage)[:2], np.asarray(compact.engage), atol=1e-12)
     assert float(with_padding.engage[2]) == 0.0

@@ -12,8 +12,8 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from . import _linalg
-from ._nominal import natural_constraint, natural_constraint_mask, nominal_forces, velocity_constraint
-from ._types import Action, ContactSystem, Scores
+from ._nominal import natural_constraint, natural_constraint_mask, nominal_forces, nominal_velocity, velocity_constraint
+from ._types import Action, ContactSystem, Nominal, Scores
 
 
 def crash_score(system: ContactSystem, action: Action) -> Float[Array, ""]:
@@ -169,6 +169,21 @@ def slide_score_literal(system: ContactSystem, action: Action) -> Float[Array, "
     return jax.vmap(one)(jnp.arange(system.n_contacts))
 
 
+def _scores_from_forces(system: ContactSystem, action: Action, contact_force: Array) -> Scores:
+    active = system.active
+    stick_mask = jnp.logical_and(active, ~system.sliding)
+    slide_mask = jnp.logical_and(active, system.sliding)
+    return Scores(
+        crash=crash_score(system, action),
+        engage=jnp.where(active, engage_score(contact_force), 0.0),
+        stick=jnp.where(stick_mask, stick_score(contact_force, system.mu), 0.0),
+        slide=jnp.where(slide_mask, slide_score(system, action), 0.0),
+        engage_mask=active,
+        stick_mask=stick_mask,
+        slide_mask=slide_mask,
+    )
+
+
 def scores(system: ContactSystem, action: Action) -> Scores:
     """All four robustness scores of an action on a system (paper Sec. IV-E).
 
@@ -187,15 +202,20 @@ def scores(system: ContactSystem, action: Action) -> Scores:
       0.5412
     """
     contact_force, _, _ = nominal_forces(system, action)
-    active = system.active
-    stick_mask = jnp.logical_and(active, ~system.sliding)
-    slide_mask = jnp.logical_and(active, system.sliding)
-    return Scores(
-        crash=crash_score(system, action),
-        engage=jnp.where(active, engage_score(contact_force), 0.0),
-        stick=jnp.where(stick_mask, stick_score(contact_force, system.mu), 0.0),
-        slide=jnp.where(slide_mask, slide_score(system, action), 0.0),
-        engage_mask=active,
-        stick_mask=stick_mask,
-        slide_mask=slide_mask,
+    return _scores_from_forces(system, action, contact_force)
+
+
+def evaluate(system: ContactSystem, action: Action) -> tuple[Nominal, Scores]:
+    """:func:`jaxscore.nominal` and :func:`scores` together, solving for the forces once.
+
+    Examples:
+      >>> import jaxscore
+      >>> nominal, s = jaxscore.evaluate(*jaxscore.builders.planar_block(0.0, 0.0))
+      >>> bool(nominal.residual < 1e-5) and bool(s.engage[2] > 0)
+      True
+    """
+    contact_force, force, residual = nominal_forces(system, action)
+    nominal = Nominal(
+        velocity=nominal_velocity(system, action), force=force, contact_force=contact_force, residual=residual
     )
+    return nominal, _scores_from_forces(system, action, contact_force)

@@ -38,6 +38,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    import jax
+
+    # float64 is the CLI's default. Set it before any subcommand module is imported,
+    # so nothing is created in the wrong precision at import time (subcommands' own
+    # --x64/--x32 flags agree); restored afterwards for in-process callers.
+    previous_x64 = jax.config.jax_enable_x64
+    jax.config.update("jax_enable_x64", not any(arg in ("--x32", "--no-x64") for arg in argv))
     try:
         args = build_parser().parse_args(argv)
         return int(args.func(args) or 0)
@@ -50,6 +58,8 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("error: interrupted", file=sys.stderr)
         return 130
+    finally:
+        jax.config.update("jax_enable_x64", previous_x64)
 
 
 if __name__ == "__main__":

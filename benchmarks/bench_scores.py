@@ -167,17 +167,28 @@ def custom_calls(compiled_text: str) -> dict[str, int]:
 
 
 def shapes_seen(system: Any, action: Any) -> dict[str, tuple[int, int]]:
-    """The matrices the score decomposes (one instance), by what they are."""
+    """The matrices ``jaxscore.scores`` decomposes (one instance), by what they are.
+
+    Matches the core as of commit 870acb8 (slide score from one factorization of
+    ``Lambda`` plus a ``d x d`` Gram eigh per contact); the custom-call counts of
+    the compiled program (``custom_calls``) are the ground truth.
+    """
     l, d, n = system.jacobian.shape
     n_av, n_af, n_a = action.C.shape[0], action.D.shape[0], system.n_actuated
     return {
-        "Lambda=[C;N] (pinv, nominal velocity)": (n_av + l * d, n),
-        "A force equalities (pinv, nominal forces)": (n + n_af + l * (d - 1), l * d + n_a),
-        "N (pinv, crash projector)": (l * d, n),
-        "[C;P] (svd, crash)": (n_av + n, n),
-        "Lambda_bar (pinv, slide, per contact)": (n_av + l * d, n),
-        "K=M_i(I-P) (pinv, slide, per contact)": (d, n),
+        "Lambda=[C;N] (pinv: nominal velocity, slide)": (n_av + l * d, n),
+        "A force equalities (pinv: nominal forces)": (n + n_af + l * (d - 1), l * d + n_a),
+        "N (pinv: crash projector)": (l * d, n),
+        "[C;P] (singular values: crash)": (n_av + n, n),
+        "K (Gram eigh d x d: slide, per contact)": (d, n + 1),
     }
+
+
+def _gram_eigh(a: jax.Array) -> Any:
+    """Eigen-decomposition of the smaller Gram matrix of ``a``: a pinv alternative."""
+    rows, cols = a.shape
+    gram = a @ a.T if rows <= cols else a.T @ a
+    return jnp.linalg.eigh(gram)
 
 
 def profile(kind: str, batch: int, dtype: Any, repeats: int, budget_s: float, linalg: bool = True) -> dict[str, Any]:
@@ -210,6 +221,7 @@ def profile(kind: str, batch: int, dtype: Any, repeats: int, budget_s: float, li
         for op_name, op in (
             ("pinv", jax.jit(jax.vmap(_linalg.pinv))),
             ("svd_values", jax.jit(jax.vmap(_linalg.singular_values))),
+            ("gram_eigh", jax.jit(jax.vmap(_gram_eigh))),
         ):
             timing = time_calls(lambda: op(matrices), repeats, budget_s)
             out["linalg"][f"{op_name} {rows}x{cols} [{name}]"] = {
@@ -220,6 +232,20 @@ def profile(kind: str, batch: int, dtype: Any, repeats: int, budget_s: float, li
 
 
 # --- machine -----------------------------------------------------------------------------
+
+
+def _git_commit() -> str | None:
+    """HEAD of the checkout (``+dirty`` when jaxscore/ has uncommitted changes); None without git."""
+    import subprocess
+
+    try:
+        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True,
+                              timeout=10, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "jaxscore"], cwd=ROOT, capture_output=True, text=True,
+                               timeout=10).stdout.strip()
+        return head + ("+dirty" if dirty else "")
+    except (OSError, subprocess.SubprocessError):
+        return None
 
 
 def machine() -> dict[str, Any]:
@@ -246,6 +272,7 @@ def machine() -> dict[str, Any]:
         "jaxlib": getattr(jax.lib, "__version__", None) or __import__("jaxlib").__version__,
         "backend": jax.default_backend(),
         "devices": [f"{d.platform}:{d.id} {d.device_kind}" for d in devices],
+        "git_commit": _git_commit(),
         "load_average_start": os.getloadavg(),
         "date_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }
@@ -382,7 +409,8 @@ def _format_all(result: dict[str, Any]) -> str:
     lines = [
         "jaxscore batched scoring throughput (benchmarks/bench_scores.py)",
         f"date {m['date_utc']}; CPU {m['cpu_model']} ({m['cpus_usable']} usable of {m['cpu_count']} cores); "
-        f"backend {m['backend']}; devices {m['devices']}; jax {m['jax']}; python {m['python']}",
+        f"backend {m['backend']}; devices {m['devices']}; jax {m['jax']}; python {m['python']}; "
+        f"git {m.get('git_commit')}",
         f"load average start {m['load_average_start']}, end {m.get('load_average_end')} (shared machine: "
         "compare with the numpy loop of the same run)",
         f"complete: {result.get('complete')}; timings: median of >= 3 calls after a warm-up call, block_until_ready",

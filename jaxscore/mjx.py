@@ -190,6 +190,13 @@ def _frame_rows(frame: Float[Array, "l 3 3"], plane_normal: tuple[float, float, 
     return jnp.stack([normal, tangent], axis=1)
 
 
+def _checked_slide_velocity(slide_velocity: ArrayLike, nv: int) -> Array:
+    velocity = jnp.asarray(slide_velocity)
+    if velocity.shape != (nv,):
+        raise ValueError(f"slide_velocity: expected shape ({nv},) in qvel order, got {velocity.shape}")
+    return velocity
+
+
 def _slide_direction(
     jacobian: Float[Array, "l d nv"], slide_velocity: ArrayLike | None, nv: int
 ) -> Float[Array, "l d-1"]:
@@ -199,10 +206,7 @@ def _slide_direction(
     first_tangent = jnp.zeros((l, d - 1), jacobian.dtype).at[:, 0].set(1.0)
     if slide_velocity is None:
         return first_tangent
-    velocity = jnp.asarray(slide_velocity)
-    if velocity.shape != (nv,):
-        raise ValueError(f"slide_velocity: expected shape ({nv},) in qvel order, got {velocity.shape}")
-    velocity = velocity.astype(jacobian.dtype)
+    velocity = _checked_slide_velocity(slide_velocity, nv).astype(jacobian.dtype)
     tangential = jnp.einsum("ltn,n->lt", jacobian[:, 1:], velocity)
     speed = _linalg.safe_norm(tangential)
     scale = _linalg.safe_norm(jacobian.reshape(l, -1)) * _linalg.safe_norm(velocity)
@@ -330,6 +334,8 @@ def contact_system_at(
       (4, 3, 2, 5)
     """
     spec = scene_spec(model, actuated, modes, default_mode, plane)
+    if slide_velocity is not None:  # fail before the (slow when eager) MJX stages
+        _checked_slide_velocity(slide_velocity, int(model.nv))
     return _build(model, position_stage(model, qpos), spec, slide_velocity)
 
 
@@ -386,6 +392,8 @@ def from_mjcf(
     if qpos.shape != (mj_model.nq,):
         raise ValueError(f"qpos: expected {mj_model.nq} values, got {qpos.size}")
     spec = scene_spec(model, actuated, modes, default_mode, plane)
+    if slide_velocity is not None:
+        _checked_slide_velocity(slide_velocity, int(model.nv))
     build = jax.jit(lambda q, v: _build(model, position_stage(model, q), spec, v))
     velocity = None if slide_velocity is None else jnp.asarray(slide_velocity)
     return active_only(build(jnp.asarray(qpos, mjx.make_data(model).qpos.dtype), velocity))

@@ -437,3 +437,15 @@ def test_no_active_contact_is_a_one_line_error(tmp_path):
     with pytest.raises(ValueError) as error:
         jmjx.system_from_mjcf(str(floating), [], {"floor": "slide"})
     assert "no active contact" in one_line(error)
+
+
+def test_slide_velocity_shape_and_traced_model_errors():
+    _, model = jmjx.load_model(PLANAR)
+    with pytest.raises(ValueError) as error:
+        jmjx.contact_system_at(model, jnp.zeros(5), ["finger_x"], slide_velocity=jnp.zeros(3))
+    assert "slide_velocity: expected shape (5,)" in one_line(error)
+    # A traced model has no concrete joint axes to detect a plane from.
+    traced = jax.jit(lambda m, q: jmjx.contact_system_at(m, q, ["finger_x"]).system)
+    with pytest.raises(ValueError) as error:
+        traced(model, jnp.zeros(5))
+    assert "plane='auto' needs a concrete model" in one_line(error)

@@ -232,7 +232,7 @@ def _build(model: Any, data: Any, spec: SceneSpec, slide_velocity: ArrayLike | N
             contact.pos, bodies[:, 0]
         )
     rows = _frame_rows(contact.frame, spec.plane_normal)
-    jacobian = jnp.einsum("lik,lkn->lin", rows, relative)  # M = R (J_B - J_A), qvel order
+    jacobian = jnp.einsum("lik,lkn->lin", rows, relative)  # eq. (1)-(2): M = R (J_B - J_A), qvel order
     frictionless = dim == 1
     mu = jnp.where(jnp.asarray(frictionless), jnp.zeros_like(contact.friction[:, 0]), contact.friction[:, 0])
     order = np.asarray(spec.dof_order)

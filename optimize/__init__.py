@@ -1,0 +1,34 @@
+"""optimize: gradient-based search for robust HFVC actions (issue #4), and baselines.
+
+Single-instance functions; batch with ``jax.vmap`` (or :func:`search_batch`).
+
+* :func:`make_problem` -- system + goal ``G v = b_G`` -> :class:`ActionProblem`;
+* the chart :class:`ActionParams` <-> ``Action``: :func:`params_to_action`,
+  :func:`params_from_action`, :func:`random_params`;
+* :func:`objective` ``(params, problem, weights)`` with :class:`Weights`;
+* :func:`solve` ``(problem, init_params, ...)`` -> :class:`Solution` (status in
+  :class:`RESULTS`), the optax-style :func:`make_solver`;
+* :func:`search` / :func:`search_batch`: restarts x systems, best per system;
+* baselines :func:`hs` and :func:`ochs`; force QP :func:`optimize.force.force_command`.
+"""
+
+from ._frames import ActionParams as ActionParams
+from ._frames import params_from_action as params_from_action
+from ._frames import params_to_action as params_to_action
+from ._frames import random_params as random_params
+from ._objective import Weights as Weights
+from ._objective import crash_surrogate as crash_surrogate
+from ._objective import objective as objective
+from ._solve import MESSAGES as MESSAGES
+from ._solve import RESULTS as RESULTS
+from ._solve import Solution as Solution
+from ._solve import Solver as Solver
+from ._solve import make_solver as make_solver
+from ._solve import solve as solve
+from .baselines import hs as hs
+from .baselines import ochs as ochs
+from .goal import ActionProblem as ActionProblem
+from .goal import goal_inclusion as goal_inclusion
+from .goal import make_problem as make_problem
+from .search import search as search
+from .search import search_batch as search_batch

@@ -24,6 +24,7 @@ cosine-decayed learning rate). jaxopt is not used.
 
 from __future__ import annotations
 
+import functools
 from typing import Any, Callable, NamedTuple
 
 import jax
@@ -151,11 +152,12 @@ def _select(condition: Array, on_true: Any, on_false: Any) -> Any:
     return jax.tree.map(lambda a, b: jnp.where(condition, a, b), on_true, on_false)
 
 
+@functools.lru_cache(maxsize=None)
 def make_solver(
     method: str = "lbfgs",
     max_steps: int = 100,
     learning_rate: float = 0.05,
-    rtol: float = 1e-9,
+    rtol: float = 1e-8,
     patience: int = 5,
     memory_size: int = 10,
 ) -> Solver:
@@ -170,6 +172,9 @@ def make_solver(
         loss changes by less than ``rtol * (1 + |loss|)``.
       patience: see ``rtol``.
       memory_size: L-BFGS memory.
+
+    Equal arguments give the same (cached) :class:`Solver`, so jitted functions that
+    take it as a static argument compile once.
     """
     if method == "lbfgs":
         optimizer = optax.lbfgs(memory_size=memory_size)
@@ -258,15 +263,9 @@ def make_solver(
     return Solver(init=init, step=step, max_steps=int(max_steps))
 
 
-_DEFAULT_SOLVER = None
-
-
 def default_solver() -> Solver:
-    """The solver :func:`solve` uses when none is given (``make_solver()``)."""
-    global _DEFAULT_SOLVER
-    if _DEFAULT_SOLVER is None:
-        _DEFAULT_SOLVER = make_solver()
-    return _DEFAULT_SOLVER
+    """The solver :func:`solve` uses when none is given (``make_solver("lbfgs")``)."""
+    return make_solver("lbfgs")
 
 
 def _raise_if_failed(status: np.ndarray) -> None:

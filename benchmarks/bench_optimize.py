@@ -1,0 +1,203 @@
+"""Benchmark: our optimizer vs HS3 and OCHS on random problems after ICRA 2021 Table I.
+
+Problems: :mod:`optimize.random_problems` (one object; 1-3 environment contacts,
+sticking or sliding; 1-3 fingers with 1-3 sticking contacts each; planar and spatial;
+a random feasible goal; weight along -y / -z), fixed seed. Every method gets the
+same force budget and minimum normal force. Problems are grouped by shape ``(d,
+n_fingers, n_av)``; each group is one compiled ``jit(vmap(...))`` per method
+(compiled ahead of time, so timings exclude compilation).
+
+Reported per method and dimension: S_crash, min S_slide, min S_engage, min S_stick
+of the returned action (medians), the share of problems with every score positive,
+and for ours the share with S_crash >= OCHS's - 1e-3; time per problem amortized
+over each batch, and one problem alone (after compilation).
+
+Usage::
+
+    .venv/bin/python benchmarks/bench_optimize.py --count 1000 --out benchmarks/results/optimize
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import json
+import os
+import platform
+import sys
+import time
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+import jaxscore  # noqa: E402
+from optimize._objective import Weights  # noqa: E402
+from optimize._solve import RESULTS, default_solver  # noqa: E402
+from optimize.baselines import hs, ochs  # noqa: E402
+from optimize.random_problems import batch_problems, random_problem  # noqa: E402
+from optimize.search import search  # noqa: E402
+
+FORCE_LIMIT = 100.0
+MIN_NORMAL_FORCE = 0.1
+WEIGHTS = Weights(crash=1.0, engage=0.0, stick=0.0, slide=0.0)  # w_crash dominates
+
+
+def _summary(scores: jaxscore.Scores) -> dict[str, np.ndarray]:
+    def masked_min(values: np.ndarray, mask: np.ndarray) -> np.ndarray:
+        return np.where(mask.any(axis=1), np.where(mask, values, np.inf).min(axis=1), np.nan)
+
+    engage = masked_min(np.asarray(scores.engage), np.asarray(scores.engage_mask))
+    stick = masked_min(np.asarray(scores.stick), np.asarray(scores.stick_mask))
+    slide = masked_min(np.asarray(scores.slide), np.asarray(scores.slide_mask))
+    crash = np.asarray(scores.crash)
+    positive = (crash > 0) & np.nan_to_num(engage, nan=1.0) > 0
+    positive = positive & (np.nan_to_num(stick, nan=1.0) > 0) & (np.nan_to_num(slide, nan=1.0) > 0)
+    return dict(crash=crash, engage=engage, stick=stick, slide=slide, positive=positive)
+
+
+def _compiled(fn, *args):  # noqa: ANN001, ANN202
+    start = time.perf_counter()
+    compiled = jax.jit(fn).lower(*args).compile()
+    return compiled, time.perf_counter() - start
+
+
+def _timed(compiled, *args):  # noqa: ANN001, ANN202
+    start = time.perf_counter()
+    out = jax.block_until_ready(compiled(*args))
+    return out, time.perf_counter() - start
+
+
+def run_group(problems: list, restarts: int, seed: int) -> dict:
+    batch = batch_problems(problems, force_limit=FORCE_LIMIT, min_normal_force=MIN_NORMAL_FORCE)
+    count = len(problems)
+    keys = jax.random.split(jax.random.key(seed), count)
+    solver = default_solver()
+
+    def ours(p, k):  # noqa: ANN001, ANN202
+        best = jax.vmap(lambda q, kk: search(q, kk, restarts, WEIGHTS, solver))(p, k)
+        return best.scores, best.status, best.goal_included
+
+    def hs3(p, k):  # noqa: ANN001, ANN202
+        out = jax.vmap(lambda q, kk: hs(q, kk, starts=3))(p, k)
+        return jax.vmap(jaxscore.scores)(p.system, out.action), out.guards_met
+
+    def ochs_(p):  # noqa: ANN001, ANN202
+        out = jax.vmap(ochs)(p)
+        return jax.vmap(jaxscore.scores)(p.system, out.action), out.guards_met
+
+    result: dict = {"count": count}
+    for name, fn, args in (("ours", ours, (batch, keys)), ("hs3", hs3, (batch, keys)), ("ochs", ochs_, (batch,))):
+        compiled, compile_s = _compiled(fn, *args)
+        out, run_s = _timed(compiled, *args)
+        summary = _summary(out[0])
+        if name == "ours":
+            summary["ok"] = np.isin(np.asarray(out[1]), [RESULTS.successful, RESULTS.max_steps_reached]) & np.asarray(out[2])
+        else:
+            summary["guards_met"] = np.asarray(out[1])
+        summary["run_s"] = run_s
+        summary["compile_s"] = compile_s
+        result[name] = summary
+    # One problem alone, after compilation (ours: all restarts of one search).
+    one = jax.tree.map(lambda x: x[:1], batch)
+    compiled, _ = _compiled(ours, one, keys[:1])
+    _timed(compiled, one, keys[:1])
+    times = [_timed(compiled, one, keys[:1])[1] for _ in range(3)]
+    result["ours"]["single_s"] = float(np.median(times))
+    return result
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--count", type=int, default=1000, help="problems per dimension")
+    parser.add_argument("--dims", default="2,3")
+    parser.add_argument("--fingers", default="1,2,3", help="finger counts drawn from (uniformly)")
+    parser.add_argument("--restarts", type=int, default=4)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", default=None, help="write OUT.json and OUT.txt")
+    args = parser.parse_args(argv)
+    rng = np.random.default_rng(args.seed)
+    fingers = [int(f) for f in args.fingers.split(",")]
+    report: dict = {
+        "machine": f"{platform.node()} {platform.machine()} {platform.processor() or ''} cpus={os.cpu_count()} load1={os.getloadavg()[0]:.1f}",
+        "jax": jax.__version__,
+        "device": str(jax.devices()[0]),
+        "args": vars(args),
+        "force_limit": FORCE_LIMIT,
+        "min_normal_force": MIN_NORMAL_FORCE,
+        "weights": WEIGHTS._asdict(),
+        "dims": {},
+    }
+    lines = []
+    for d in (int(x) for x in args.dims.split(",")):
+        groups: dict = collections.defaultdict(list)
+        for _ in range(args.count):
+            p = random_problem(rng, d, int(rng.choice(fingers)))
+            groups[(p.n_actuated, p.n_av)].append(p)
+        merged: dict = collections.defaultdict(list)
+        run_s = collections.Counter()
+        compile_s = collections.Counter()
+        singles = []
+        for (n_a, n_av), problems in sorted(groups.items()):
+            print(f"d={d} n_a={n_a} n_av={n_av}: {len(problems)} problems", file=sys.stderr, flush=True)
+            result = run_group(problems, args.restarts, args.seed)
+            for method in ("ours", "hs3", "ochs"):
+                for key, value in result[method].items():
+                    if key in ("run_s", "compile_s", "single_s"):
+                        continue
+                    merged[(method, key)].append(np.asarray(value))
+                run_s[method] += result[method]["run_s"]
+                compile_s[method] += result[method]["compile_s"]
+            singles.append(result["ours"]["single_s"])
+        data = {k: np.concatenate(v) for k, v in merged.items()}
+        count = len(data[("ours", "crash")])
+        stats: dict = {"count": count, "groups": len(groups)}
+        for method in ("ours", "hs3", "ochs"):
+            stats[method] = {
+                "median_crash": float(np.nanmedian(data[(method, "crash")])),
+                "median_min_slide": float(np.nanmedian(data[(method, "slide")])),
+                "median_min_engage": float(np.nanmedian(data[(method, "engage")])),
+                "median_min_stick": float(np.nanmedian(data[(method, "stick")])),
+                "all_positive_share": float(np.mean(data[(method, "positive")])),
+                "amortized_ms_per_problem": 1e3 * run_s[method] / count,
+                "compile_s_total": compile_s[method],
+            }
+        stats["ours"]["single_problem_ms_median"] = 1e3 * float(np.median(singles))
+        guards = data[("hs3", "guards_met")] | data[("ochs", "guards_met")]
+        ours_pos = data[("ours", "positive")]
+        crash_gap = data[("ours", "crash")] - data[("ochs", "crash")]
+        stats["targets"] = {
+            "crash_ge_ochs_minus_1e-3_share": float(np.mean(crash_gap >= -1e-3)),
+            "ours_positive_where_a_baseline_meets_guards_share": float(np.mean(ours_pos[guards])) if guards.any() else None,
+            "baseline_guards_met_count": int(guards.sum()),
+            "ours_positive_count": int(ours_pos.sum()),
+            "best_baseline_positive_count": int(max(data[("hs3", "positive")].sum(), data[("ochs", "positive")].sum())),
+            "ours_ok_status_share": float(np.mean(data[("ours", "ok")])),
+        }
+        report["dims"][str(d)] = stats
+        lines.append(f"d={d}: {count} problems in {len(groups)} shape groups")
+        for method in ("ours", "hs3", "ochs"):
+            s = stats[method]
+            lines.append(
+                f"  {method:5s} crash {s['median_crash']:.4f}  min slide {s['median_min_slide']:.4f}  "
+                f"min engage {s['median_min_engage']:.3f}  min stick {s['median_min_stick']:.3f}  "
+                f"all>0 {100 * s['all_positive_share']:.1f}%  {s['amortized_ms_per_problem']:.2f} ms/problem (batch)"
+            )
+        lines.append(f"  ours single problem (after compile): {stats['ours']['single_problem_ms_median']:.1f} ms")
+        lines.append("  targets: " + json.dumps(stats["targets"]))
+    text = "\n".join([report["machine"], f"jax {report['jax']} on {report['device']}", *lines])
+    print(text)
+    if args.out:
+        os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
+        with open(args.out + ".json", "w", encoding="utf-8") as handle:
+            json.dump(report, handle, indent=1)
+        with open(args.out + ".txt", "w", encoding="utf-8") as handle:
+            handle.write(text + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

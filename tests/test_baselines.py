@@ -1,0 +1,69 @@
+"""HS (ICRA 2019) and OCHS (ICRA 2021) baselines on hand-checkable cases."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxscore
+from optimize.baselines import hs, ochs
+from optimize.goal import goal_inclusion, make_problem
+
+GOAL_X = jnp.array([[1.0, 0.0, 0.0, 0.0, 0.0]])
+
+
+@pytest.fixture(scope="module")
+def block():
+    system, _ = jaxscore.builders.planar_block(alpha=0.0, p_x=0.0)
+    return make_problem(system, GOAL_X, jnp.array([1.0]), force_limit=50.0, min_normal_force=1.0)
+
+
+def _finger_direction(action):
+    return np.abs(np.asarray(action.C)[0, 3:])
+
+
+def test_block_pushed_right_velocity_is_the_finger_horizontal(block):
+    """Both baselines command the finger's horizontal direction (up to sign), b_C = C v*."""
+    for out in (jax.jit(ochs)(block), jax.jit(lambda p: hs(p, jax.random.key(0)))(block)):
+        np.testing.assert_allclose(_finger_direction(out.action), [1.0, 0.0], atol=1e-3)
+        np.testing.assert_array_equal(np.asarray(out.action.C)[0, :3], 0.0)
+        # b_C = C v* with v* = (1, 0, 0, 1, 0): the finger moves right at 1 m/s.
+        np.testing.assert_allclose(out.action.b_C, out.action.C @ jnp.array([1.0, 0, 0, 1, 0]), atol=1e-12)
+        np.testing.assert_allclose(np.abs(np.asarray(out.action.D)[0, 3:]), [0.0, 1.0], atol=1e-3)
+        assert bool(out.guards_met)
+        included, _, _ = goal_inclusion(block.system, out.action, block.goal_matrix, block.goal_rhs)
+        assert bool(included)
+        scores = jaxscore.scores(block.system, out.action)
+        assert np.all(np.asarray(scores.engage) >= 1.0 - 1e-6)  # min normal force guard
+        assert float(scores.stick[2]) >= -1e-6  # friction-cone guard at the finger
+
+
+def test_block_force_is_the_least_norm_one(block):
+    """HS's QP minimizes |b_D|: the finger's friction must carry the ground's
+    0.3 (mg + b_D), so |b_D| = 0.3 mg / (0.8 - 0.3) = 5.886 N (pressing down)."""
+    out = jax.jit(lambda p: hs(p, jax.random.key(0)))(block)
+    np.testing.assert_allclose(np.abs(np.asarray(out.action.b_D)), [5.886], atol=1e-3)
+    pressing = float(out.action.D[0, 4] * out.action.b_D[0])
+    assert pressing < 0  # the finger pushes down on the block
+
+
+def test_ochs_general_branch_free_finger():
+    """A free point finger (no active contact), goal v_x = 1: rows(U_bar) = 2 != n_av = 1,
+    so C_bar = Null(K)^T U_bar with K = (U_bar Null(G))^T = e_y^T, i.e. C = +-e_x."""
+    system = jaxscore.builders.from_matrices(
+        jnp.array([[[0.0, 1.0], [1.0, 0.0]]]), ["stick"], 0.5, n_actuated=2, active=jnp.array([False])
+    )
+    problem = make_problem(system, jnp.array([[1.0, 0.0]]), jnp.array([1.0]))
+    assert problem.n_av == 1
+    out = ochs(problem, force_objective="command")
+    np.testing.assert_allclose(np.abs(np.asarray(out.action.C)), [[1.0, 0.0]], atol=1e-12)
+    np.testing.assert_allclose(out.action.b_C * out.action.C[0, 0], [1.0], atol=1e-12)
+    np.testing.assert_allclose(np.abs(np.asarray(out.action.D)), [[0.0, 1.0]], atol=1e-12)
+    np.testing.assert_allclose(out.action.b_D, [0.0], atol=1e-6)
+
+
+def test_bad_force_objective(block):
+    with pytest.raises(ValueError, match="^force_objective: expected 'all' or 'command'"):
+        ochs(block, force_objective="nope")

@@ -1,0 +1,59 @@
+"""``jaxscore optimize``: the bundled block, a JSON file, JSON output, one-line errors."""
+
+from __future__ import annotations
+
+import json
+import pathlib
+
+import numpy as np
+import pytest
+
+from jaxscore.cli import main
+
+EXAMPLE = pathlib.Path(__file__).resolve().parent.parent / "examples" / "optimize_planar_block.json"
+
+
+def test_json_output_on_example_file(capsys):
+    assert main(["optimize", str(EXAMPLE), "--json", "--restarts", "4", "--weights", "crash=1,slide=1"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["status"] == "successful" and out["goal_included"]
+    C = np.asarray(out["action"]["C"])
+    assert C.shape == (1, 5) and np.allclose(C[0, :3], 0.0)
+    assert abs(abs(C[0, 3]) - 1.0) < 0.01  # pushes (nearly) horizontally
+    assert out["scores"]["crash"] > 0.5
+    assert all(v > 0 for v in out["scores"]["slide"][:2]) and out["scores"]["slide"][2] is None
+
+
+def test_table_output_bundled_block(capsys):
+    assert main(["optimize", "--restarts", "4", "--weights", "crash=1,slide=1"]) == 0
+    out = capsys.readouterr().out
+    assert "status: successful" in out and "S_crash" in out and "goal included: True" in out
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["optimize", "--weights", "crush=1"], "--weights: expected name=value"),
+        (["optimize", "--restarts", "0"], "--restarts: expected >= 1"),
+        (["optimize", "/nonexistent.json"], "/nonexistent.json:"),
+    ],
+)
+def test_errors_are_one_line(capsys, argv, message):
+    assert main(argv) == 2
+    captured = capsys.readouterr()
+    assert captured.out == ""
+    assert captured.err.startswith("error: ") and message in captured.err and captured.err.count("\n") == 1
+
+
+def test_goal_errors_name_the_field(tmp_path, capsys):
+    value = json.loads(EXAMPLE.read_text())
+    value["goal"]["G"] = [[1.0, 0.0, 0.0]]
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps(value))
+    assert main(["optimize", str(bad)]) == 2
+    assert "system.goal.G: expected shape (n_g, 5)" in capsys.readouterr().err
+    value["goal"]["G"] = [[1.0, 0.0, 0.0, 0.0, 0.0]]
+    value["n_av"] = 2
+    bad.write_text(json.dumps(value))
+    assert main(["optimize", str(bad)]) == 2
+    assert "n_av: too large" in capsys.readouterr().err

@@ -1,0 +1,166 @@
+"""optimize: the solver (grid-search reference, barrier path, statuses, vmap, no recompiles).
+
+Every solve here is on the planar block's shapes, so the compiled functions are
+shared across tests (compilation dominates this file's runtime).
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxscore
+from optimize._frames import ActionParams, params_to_action, random_params
+from optimize._objective import Weights, feasible, objective, terms_at
+from optimize._solve import RESULTS, default_solver, solve
+from optimize.goal import make_problem
+from optimize.search import search_batch
+
+GOAL_X = jnp.array([[1.0, 0.0, 0.0, 0.0, 0.0]])
+WEIGHTS = Weights(crash=1.0)  # slide etc. only through the barrier
+START_ALPHAS = (-0.6, -0.2, 0.3, 0.7)
+RESTARTS = 4
+
+
+def block_problem(p_x=0.2, G=GOAL_X, b_G=(1.0,), force_limit=50.0, min_normal_force=1.0):
+    system, _ = jaxscore.builders.planar_block(alpha=0.0, p_x=p_x)
+    return make_problem(system, G, jnp.asarray(b_G), force_limit=force_limit, min_normal_force=min_normal_force)
+
+
+@functools.partial(jax.jit, static_argnames=())
+def solve_restarts(problem, params, weights):
+    return jax.vmap(lambda p: solve(problem, p, weights))(params)
+
+
+def random_starts(problem, key, count=RESTARTS, b_D=0.0):
+    keys = jax.random.split(key, count)
+    return jax.vmap(lambda k: random_params(problem, k, jnp.full(problem.n_af, b_D)))(keys)
+
+
+def alpha_of(C):
+    """Angle of the finger direction, modulo pi (C and -C are the same command)."""
+    a = np.arctan2(np.asarray(C)[..., 4], np.asarray(C)[..., 3])
+    return (a + np.pi / 2) % np.pi - np.pi / 2
+
+
+def alpha_params(problem, alpha, b_D):
+    c, s = jnp.cos(alpha), jnp.sin(alpha)
+    rotation = jnp.stack([jnp.stack([c, -s]), jnp.stack([s, c])])
+    force = jnp.arctanh(jnp.atleast_1d(b_D) / problem.force_limit)
+    return ActionParams(base=problem.basis.T @ rotation, skew=jnp.zeros((2, 2)), force=force)
+
+
+def test_block_alpha_matches_dense_grid_search_from_every_restart():
+    """alpha as the only velocity freedom: optimizer vs a dense grid of the same objective.
+
+    Restarts at alpha in START_ALPHAS with b_D = 0 (infeasible: the feasibility phase
+    runs first). The feasible alpha set of this block has a thin separate sliver near
+    -73 deg (one corner sliding hard, the other barely); starts there stay there, so
+    the restarts cover the main band only.
+
+    The barrier on the force scores makes the best force command the budget (every
+    score grows with it), so the grid profile puts b_D at +-(1 - 1e-9) of the limit.
+    """
+    problem = block_problem()
+    starts = jax.vmap(lambda a: alpha_params(problem, a, 0.0))(jnp.asarray(START_ALPHAS))
+    solutions = solve_restarts(problem, starts, WEIGHTS)
+    assert np.all(np.asarray(solutions.status) == RESULTS.successful), solutions.status
+    assert np.all(np.abs(np.asarray(solutions.action.b_D)) > 0.99 * 50.0)
+
+    edge = 50.0 * (1.0 - 1e-9)
+
+    @jax.jit
+    def profile(alphas):
+        def best_force(alpha):
+            values = jnp.stack([objective(alpha_params(problem, alpha, b), problem, WEIGHTS) for b in (edge, -edge)])
+            return jnp.max(values)
+
+        return jax.vmap(best_force)(alphas)
+
+    coarse = np.linspace(-np.pi / 2, np.pi / 2, 361)
+    best = coarse[np.argmax(np.asarray(profile(jnp.asarray(coarse))))]
+    fine = np.linspace(best - 0.01, best + 0.01, 2001)  # 1e-5 rad spacing
+    grid_alpha = fine[np.argmax(np.asarray(profile(jnp.asarray(fine))))]
+    around = np.asarray(profile(jnp.asarray([grid_alpha - 0.05, grid_alpha + 0.05])))
+    assert np.all(around < float(profile(jnp.asarray([grid_alpha]))[0]) - 1e-4)  # a sharp optimum
+    found = alpha_of(solutions.action.C[:, 0, :])
+    np.testing.assert_allclose(found, grid_alpha, atol=1e-3)
+
+
+def test_barrier_keeps_scores_positive_and_step_never_recompiles():
+    problem = block_problem()
+    solver = default_solver()
+    step = jax.jit(solver.step)
+    # b_D = 0 and pressing nearly straight down: infeasible start, phase 0 first.
+    params = alpha_params(problem, 1.4, 0.0)
+    state = solver.init(params, problem, WEIGHTS)
+    assert int(state.phase) == 0
+    phases = []
+    for _ in range(40):
+        state = step(state, problem, WEIGHTS)
+        phases.append(int(state.phase))
+        leaves = jax.tree.leaves((state.params, state.opt_state, state.value))
+        assert all(np.all(np.isfinite(np.asarray(x))) for x in leaves if jnp.issubdtype(jnp.asarray(x).dtype, jnp.floating))
+        if state.phase == 1:
+            terms = terms_at(state.params, problem, WEIGHTS)
+            assert bool(feasible(terms))
+            exact = jaxscore.scores(problem.system, params_to_action(state.params, problem))
+            assert float(exact.crash) > 0
+            assert np.all(np.asarray(exact.engage) > 1.0)  # min_normal_force
+            assert np.all(np.asarray(exact.slide)[np.asarray(exact.slide_mask)] > 0)
+            assert np.all(np.asarray(exact.stick)[np.asarray(exact.stick_mask)] > 0)
+    assert phases[0] == 0 or phases[-1] == 1
+    assert phases[-1] == 1  # the feasibility phase found a start
+    assert step._cache_size() == 1
+
+
+def test_degenerate_start_sigma_min_zero_and_statuses():
+    """One vmapped call: a sigma_min = 0 start, an unreachable score, an infeasible goal."""
+    problem = block_problem()
+    start = alpha_params(problem, jnp.pi / 2, 0.0)  # C in Row(N): S_crash = 0
+    starts = jax.tree.map(lambda a, b: jnp.concatenate([a[None], b[1:]]), start, random_starts(problem, jax.random.key(1)))
+    solutions = solve_restarts(problem, starts, WEIGHTS)
+    assert int(solutions.status[0]) == RESULTS.successful
+    assert float(solutions.scores.crash[0]) > 0.4
+    assert all(np.all(np.isfinite(np.asarray(x))) for x in jax.tree.leaves(solutions.params))
+
+    # Budget 1 N but 100 N required on every contact: no action works; names the scores.
+    hopeless = block_problem(force_limit=1.0, min_normal_force=100.0)
+    out = solve_restarts(hopeless, random_starts(hopeless, jax.random.key(2)), WEIGHTS)
+    assert np.all(np.asarray(out.status) == RESULTS.scores_negative)
+    l = hopeless.system.n_contacts
+    engage_negative = np.asarray(out.negative)[:, 1 : 1 + l]
+    assert np.all(engage_negative.any(axis=1))
+    assert np.all(np.isfinite(np.asarray(out.action.C)))
+
+    # The block can't move up while on the ground: goal_infeasible, not an exception.
+    up = jnp.array([[0.0, 1.0, 0.0, 0.0, 0.0]])
+    infeasible = block_problem(G=up)
+    out = solve_restarts(infeasible, random_starts(infeasible, jax.random.key(3)), WEIGHTS)
+    assert np.all(np.asarray(out.status) == RESULTS.goal_infeasible)
+
+
+def test_throw_raises_on_failure():
+    hopeless = block_problem(force_limit=1.0, min_normal_force=100.0)
+    params = alpha_params(hopeless, 0.0, 0.5)
+    solver = default_solver()._replace(max_steps=3)
+    with pytest.raises(Exception, match="scores_negative"):
+        jax.block_until_ready(solve(hopeless, params, WEIGHTS, solver=solver, throw=True))
+
+
+def test_search_batch_over_systems_and_restarts():
+    problems = [block_problem(p_x=x) for x in (-0.2, 0.3)]
+    stacked = jax.tree.map(lambda *x: jnp.stack(x), *problems)
+    best = search_batch(stacked, jax.random.key(0), restarts=RESTARTS, weights=WEIGHTS, chunk_size=1)
+    assert best.status.shape == (2,)
+    assert np.all(np.asarray(best.status) == RESULTS.successful)
+    assert np.all(np.asarray(best.goal_included))
+    for index, problem in enumerate(problems):
+        action = jax.tree.map(lambda x: x[index], best.action)
+        exact = jaxscore.scores(problem.system, action)
+        np.testing.assert_allclose(exact.engage, best.scores.engage[index], rtol=1e-9)
+        assert float(exact.crash) > 0.4

@@ -1,0 +1,493 @@
+"""Joint refinement of the HFVC actions of a trajectory (issue #6, paper Sec. VI).
+
+A *trajectory* is ``T`` action problems (:class:`optimize.goal.ActionProblem`, one
+per time step: a contact system with its desired modes and its goal), leaves stacked
+on axis 0. :func:`make_trajectory` builds one from lists or arrays and pads
+contacts so steps with different contact counts share one shape.
+
+Objective (to maximize) over the stacked chart parameters ``p_1..p_T``::
+
+    J_traj = sum_t J_t(p_t) - w_smooth sum_t |P_C(t+1) - P_C(t)|_F^2
+                            - w_force  sum_t |D(t+1)^T b_D(t+1) - D(t)^T b_D(t)|^2
+
+``J_t`` is the action optimizer's objective (:func:`optimize._objective.objective`:
+weighted scores, crash surrogate, log barriers). ``P_C = C^T C`` is the orthogonal
+projector onto the velocity-controlled directions (``C`` has orthonormal rows in
+the chart); since ``D`` spans the actuated complement of ``C``, ``P_D = P_a - P_C``
+and the same distance measures the force-controlled directions.
+``|P_A - P_B|_F^2 = 2 sum_i sin^2(theta_i)`` over the principal angles ``theta_i``
+between the subspaces (equal dimensions), so it is the chordal distance, smooth in
+``C`` (no eigenvectors, no arccos). The second term keeps the commanded actuator
+force vector from jumping.
+
+Bounded force barriers. The per-step log barrier ``-log(s)`` on the force scores
+(``S_engage - n_min``, ``S_stick``) rewards ``s -> inf`` without bound, and near
+jamming configurations the least-norm contact forces of an exact equilibrium grow
+without bound as the action approaches a singular one (we saw 1e10 N on the block).
+Here those arguments enter the barrier as ``s c / (s + c)`` (``c`` =
+:attr:`TrajectoryWeights.force_saturation`): the same sign (feasibility unchanged),
+``~ s`` for ``s << c``, bounded by ``c``. This is the only difference from
+:func:`optimize._objective.objective`.
+
+A step is *feasible* when every barrier argument is positive and its force
+equalities hold (least-norm residual below ``1e-6 (1 + |F| + |b_D|)``): the residual
+check keeps the loop out of ill-conditioned actions where the least-squares
+"forces" of an equilibrium that does not exist grow without bound.
+
+:func:`refine_actions` maximizes ``J_traj`` with ``optax.lbfgs`` in one jitted
+``jax.lax.while_loop`` over all steps at once, starting from given parameters
+(normally the per-step optima of :func:`solve_steps`). Steps that are infeasible at
+the start are *frozen* (kept as given, their ``J_t`` left out, flagged in the
+result): the barrier objective has no finite value there. Every accepted iteration
+keeps all other steps feasible and lowers the loss, and the result is the start
+whenever the exact objective (exact ``S_crash``) did not improve, so refinement never
+lowers :func:`exact_objective`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from jaxtyping import Array, Bool, Float, Int
+
+from jaxscore._nominal import nominal_forces
+from jaxscore._scores import crash_score
+from jaxscore._types import Action, ContactSystem
+
+from ._frames import ActionParams, params_from_action, params_to_action
+from ._objective import ScoreTerms, Weights, feasible, objective_from_terms, score_terms
+from ._solve import Solution, Solver, finish, make_solver, solve
+from .goal import ActionProblem, make_problem
+
+# Relative force-equality residual above which a step counts as infeasible.
+RESIDUAL_TOLERANCE = 1e-6
+# Loss of points the loop never accepts (finite, so line searches can compare).
+_REJECTED_LOSS = 1e30
+
+
+class TrajectoryWeights(NamedTuple):
+    """Weights of the trajectory objective (a pytree of scalars; may be traced)."""
+
+    step: Weights = Weights()
+    """Per-step objective weights (:class:`optimize._objective.Weights`)."""
+    smoothness: float = 1.0
+    """``w_smooth`` on ``sum_t |P_C(t+1) - P_C(t)|_F^2``."""
+    force_smoothness: float = 0.0
+    """``w_force`` on ``sum_t |D(t+1)^T b_D(t+1) - D(t)^T b_D(t)|^2`` (per N^2)."""
+    force_saturation: float = 100.0
+    """``c`` (N): force barrier arguments enter as ``s c / (s + c)`` (module docstring)."""
+
+
+# --------------------------------------------------------------------------- input
+
+
+def pad_contacts(system: ContactSystem, n_contacts: int) -> ContactSystem:
+    """``system`` with inactive contact slots appended up to ``n_contacts``.
+
+    Padded slots have zero Jacobians, ``mu = 0``, sticking mode and ``active=False``,
+    so they take no part in anything (the core's padding convention).
+    """
+    l, d, n = system.jacobian.shape
+    extra = n_contacts - l
+    if extra < 0:
+        raise ValueError(f"n_contacts: expected at least the system's {l} contacts, got {n_contacts}")
+    if extra == 0:
+        return system
+    dtype = system.jacobian.dtype
+
+    def pad(x: Array, value: Any) -> Array:
+        widths = [(0, extra)] + [(0, 0)] * (x.ndim - 1)
+        return jnp.pad(x, widths, constant_values=value)
+
+    return ContactSystem(
+        jacobian=pad(system.jacobian, 0.0),
+        sliding=pad(system.sliding, False),
+        mu=pad(system.mu, 0.0),
+        slide_direction=pad(system.slide_direction, 1.0).astype(dtype),
+        external_force=system.external_force,
+        active=pad(system.active, False),
+        n_actuated=system.n_actuated,
+    )
+
+
+def _as_list(name: str, value: Any, length: int | None) -> list[Any]:
+    if isinstance(value, ContactSystem):
+        if value.jacobian.ndim != 4:
+            raise ValueError(f"{name}: expected a list of systems or one with leaves stacked on axis 0 (jacobian (T, l, d, n)), got jacobian {tuple(value.jacobian.shape)}")
+        count = value.jacobian.shape[0]
+        return [jax.tree.map(lambda x: x[t], value) for t in range(count)]
+    if isinstance(value, (list, tuple)):
+        return list(value)
+    array = np.asarray(value)
+    if array.ndim == 0:
+        raise ValueError(f"{name}: expected one entry per time step, got a scalar")
+    return [array[t] for t in range(array.shape[0])]
+
+
+def make_trajectory(
+    systems: Sequence[ContactSystem] | ContactSystem,
+    goal_matrices: Sequence[Any] | Array,
+    goal_rhs: Sequence[Any] | Array,
+    n_av: int | None = None,
+    force_limit: Any = jnp.inf,
+    min_normal_force: Any = 0.0,
+) -> ActionProblem:
+    """A trajectory: ``T`` action problems with leaves stacked on axis 0.
+
+    Args:
+      systems: ``T`` contact systems (a list, possibly with different contact counts,
+        padded with inactive slots to the largest), or one system with leaves stacked
+        on axis 0. All must have the same ``n`` and ``n_actuated``.
+      goal_matrices: ``T`` goal matrices ``G_t`` (each ``(n_g, n)``; ``n_g`` equal).
+      goal_rhs: ``T`` right-hand sides ``b_G,t`` (each ``(n_g,)``).
+      n_av: velocity-controlled directions, the same at every step; default the
+        first step's ``rank([N; G]) - rank(N)``.
+      force_limit, min_normal_force: as in :func:`optimize.goal.make_problem` (scalars).
+
+    Raises:
+      ValueError: a length mismatch (one line naming the field), mismatched ``n``,
+        ``n_actuated`` or goal shapes, or an ``n_av`` some step cannot use.
+
+    Examples:
+      >>> import jax.numpy as jnp, jaxscore
+      >>> systems = [jaxscore.builders.planar_block(alpha=0.0, p_x=x)[0] for x in (0.0, 0.1)]
+      >>> G = jnp.eye(3, 5)
+      >>> trajectory = make_trajectory(systems, [G, G], [jnp.array([1.0, 0, 0])] * 2)
+      >>> trajectory.goal_matrix.shape, trajectory.n_av
+      ((2, 3, 5), 1)
+    """
+    system_list = _as_list("systems", systems, None)
+    matrices = _as_list("goal_matrices", goal_matrices, None)
+    rhs = _as_list("goal_rhs", goal_rhs, None)
+    count = len(system_list)
+    if count == 0:
+        raise ValueError("systems: expected at least one time step, got none")
+    for name, values in (("goal_matrices", matrices), ("goal_rhs", rhs)):
+        if len(values) != count:
+            raise ValueError(f"{name}: expected T = {count} entries (one per system), got {len(values)}")
+    first = system_list[0]
+    for t, system in enumerate(system_list):
+        if system.n != first.n or system.n_actuated != first.n_actuated or system.d != first.d:
+            raise ValueError(
+                f"systems[{t}]: expected n = {first.n}, d = {first.d}, n_actuated = {first.n_actuated} like systems[0], "
+                f"got n = {system.n}, d = {system.d}, n_actuated = {system.n_actuated}"
+            )
+    most = max(s.n_contacts for s in system_list)
+    padded = [pad_contacts(s, most) for s in system_list]
+    problems = []
+    for t, (system, G, b_G) in enumerate(zip(padded, matrices, rhs)):
+        try:
+            problem = make_problem(system, G, b_G, n_av=n_av, force_limit=force_limit, min_normal_force=min_normal_force)
+        except ValueError as error:
+            raise ValueError(f"step {t}: {error}") from None
+        if n_av is None:
+            n_av = problem.n_av
+        problems.append(problem)
+    shapes = {p.goal_matrix.shape for p in problems}
+    if len(shapes) != 1:
+        raise ValueError(f"goal_matrices: expected the same shape (n_g, n) at every step, got {sorted(shapes)}")
+    return jax.tree.map(lambda *xs: jnp.stack(xs), *problems)
+
+
+def num_steps(trajectory: ActionProblem) -> int:
+    """``T``, the number of time steps of a stacked trajectory."""
+    return int(trajectory.goal_rhs.shape[0])
+
+
+# ----------------------------------------------------------------------- objective
+
+
+def subspace_distance(C_a: Float[Array, "k n"], C_b: Float[Array, "k n"]) -> Float[Array, ""]:
+    """``|C_a^T C_a - C_b^T C_b|_F^2`` for orthonormal rows: ``2 sum sin^2`` of the
+    principal angles between the row spaces (chordal distance); 0 when equal."""
+    difference = C_a.T @ C_a - C_b.T @ C_b
+    return jnp.sum(difference * difference)
+
+
+def _commanded_force(action: Action) -> Array:
+    return action.D.T @ action.b_D
+
+
+class StepEvaluation(NamedTuple):
+    """One step's objective pieces (a pytree; stacked over steps)."""
+
+    action: Action
+    terms: ScoreTerms
+    value: Float[Array, ""]
+    """``J_t`` (finite; meaningful where ``feasible``)."""
+    feasible: Bool[Array, ""]
+    """Barrier arguments positive and force equalities satisfied."""
+    residual: Float[Array, ""]
+    """Relative residual of the force equalities."""
+
+
+def saturate_force_barriers(terms: ScoreTerms, saturation: Any) -> ScoreTerms:
+    """Force barrier arguments ``s`` replaced by ``s c / (s + c)`` where ``s > 0`` (module docstring)."""
+    n_l = terms.engage.shape[0]
+    index = jnp.arange(terms.barrier_args.shape[0])
+    is_force = (index >= 1) & (index < 1 + 2 * n_l)
+    args = terms.barrier_args
+    positive = args > 0
+    safe = jnp.where(positive, args, 1.0)
+    saturated = jnp.where(positive, safe * saturation / (safe + saturation), args)
+    return terms._replace(barrier_args=jnp.where(is_force, saturated, args))
+
+
+def evaluate_step(params: ActionParams, problem: ActionProblem, weights: Weights, saturation: Any = 100.0) -> StepEvaluation:
+    """The action of ``params`` with its score terms, ``J_t`` and feasibility."""
+    action = params_to_action(params, problem)
+    terms = score_terms(action, problem, jnp.asarray(weights.temperature))
+    terms = saturate_force_barriers(terms, saturation)
+    _, _, residual = nominal_forces(problem.system, action)
+    scale = 1.0 + jnp.linalg.norm(problem.system.external_force) + jnp.linalg.norm(action.b_D)
+    relative = residual / jax.lax.stop_gradient(scale)
+    ok = feasible(terms) & (relative <= RESIDUAL_TOLERANCE)
+    return StepEvaluation(action, terms, objective_from_terms(terms, weights), ok, relative)
+
+
+def smoothness_terms(actions: Action) -> tuple[Array, Array]:
+    """``(sum_t |P_C(t+1) - P_C(t)|_F^2, sum_t |D^T b_D (t+1) - D^T b_D (t)|^2)`` of stacked actions."""
+    distances = jax.vmap(subspace_distance)(actions.C[1:], actions.C[:-1])
+    forces = jax.vmap(_commanded_force)(actions)
+    jumps = jnp.sum((forces[1:] - forces[:-1]) ** 2, axis=-1)
+    return jnp.sum(distances), jnp.sum(jumps)
+
+
+def _total(values: Array, actions: Action, include: Array, weights: TrajectoryWeights) -> Array:
+    distance, jump = smoothness_terms(actions)
+    scores = jnp.sum(jnp.where(include, values, 0.0))
+    return scores - weights.smoothness * distance - weights.force_smoothness * jump
+
+
+def trajectory_objective(
+    params: ActionParams, trajectory: ActionProblem, weights: TrajectoryWeights = TrajectoryWeights()
+) -> Float[Array, ""]:
+    """``J_traj`` at stacked ``params``; ``-inf`` where some step is infeasible.
+
+    Examples:
+      >>> import jax, jax.numpy as jnp, jaxscore
+      >>> pairs = [jaxscore.builders.planar_block(alpha=0.0, p_x=x, press_force=30.0) for x in (0.0, 0.1)]
+      >>> trajectory = make_trajectory([s for s, _ in pairs], [jnp.eye(3, 5)] * 2, [jnp.array([1.0, 0, 0])] * 2)
+      >>> params = jax.vmap(params_for_action)(trajectory, jax.tree.map(lambda *x: jnp.stack(x), *[a for _, a in pairs]))
+      >>> bool(jnp.isfinite(trajectory_objective(params, trajectory)))
+      True
+    """
+    evaluation = jax.vmap(evaluate_step, in_axes=(0, 0, None, None))(params, trajectory, weights.step, weights.force_saturation)
+    include = jnp.ones_like(evaluation.feasible)
+    total = _total(evaluation.value, evaluation.action, include, weights)
+    return jnp.where(jnp.all(evaluation.feasible), total, -jnp.inf)
+
+
+def exact_step_objective(action: Action, problem: ActionProblem, weights: Weights, saturation: Any = 100.0) -> Float[Array, ""]:
+    """``J_t`` with the exact ``S_crash`` (eq. 18) in place of the surrogate; ``-inf``
+    where some exact barrier argument is non-positive."""
+    terms = saturate_force_barriers(score_terms(action, problem, jnp.asarray(weights.temperature)), saturation)
+    exact = crash_score(problem.system, action)
+    terms = terms._replace(crash=exact, barrier_args=terms.barrier_args.at[0].set(exact))
+    return jnp.where(feasible(terms), objective_from_terms(terms, weights), -jnp.inf)
+
+
+def exact_objective(
+    actions: Action, trajectory: ActionProblem, weights: TrajectoryWeights = TrajectoryWeights(), include: Array | None = None
+) -> Float[Array, ""]:
+    """``J_traj`` of stacked actions with exact scores (``-inf`` if an included step is infeasible).
+
+    ``include`` (``(T,)`` bool, default all) selects the steps whose ``J_t`` counts.
+    """
+    values = jax.vmap(exact_step_objective, in_axes=(0, 0, None, None))(actions, trajectory, weights.step, weights.force_saturation)
+    include = jnp.ones(values.shape, bool) if include is None else include
+    ok = jnp.all(jnp.where(include, jnp.isfinite(values), True))
+    safe = jnp.where(jnp.isfinite(values), values, 0.0)
+    return jnp.where(ok, _total(safe, actions, include, weights), -jnp.inf)
+
+
+# --------------------------------------------------------------------------- solve
+
+
+def params_for_action(problem: ActionProblem, action: Action) -> ActionParams:
+    """Chart parameters of ``action`` in ``problem``, keeping its commanded force vector.
+
+    :func:`optimize._frames.params_from_action` rebuilds ``D`` as the complement of
+    ``C`` and keeps ``b_D`` as is, which flips the force when the rebuilt ``D`` has the
+    other sign (or order). Here ``b_D`` is re-expressed in the rebuilt ``D``:
+    ``b_D' = D' D^T b_D`` (the commanded generalized force ``D^T b_D`` projected onto
+    ``D'``'s rows), exact when ``D'`` spans ``D``'s rows.
+    """
+    rebuilt = params_to_action(params_from_action(problem, action), problem)
+    b_D = rebuilt.D @ _commanded_force(action)
+    return params_from_action(problem, dataclasses.replace(action, b_D=b_D))
+
+
+
+def solve_steps(
+    trajectory: ActionProblem, init_params: ActionParams, weights: Weights = Weights(), solver: Solver | None = None
+) -> Solution:
+    """Independent per-step optima (``jax.vmap`` of :func:`optimize.solve`): the warm start."""
+    return jax.vmap(lambda problem, params: solve(problem, params, weights, solver))(trajectory, init_params)
+
+
+class RefineState(NamedTuple):
+    """Loop state of :func:`refine_actions` (fixed shapes)."""
+
+    params: ActionParams
+    opt_state: Any
+    step: Int[Array, ""]
+    value: Float[Array, ""]
+    scale: Float[Array, ""]
+    stall: Int[Array, ""]
+    done: Bool[Array, ""]
+
+
+class TrajectorySolution(NamedTuple):
+    """Result of :func:`refine_actions` (a pytree; vmap stacks every field)."""
+
+    params: ActionParams
+    """Refined chart parameters, leaves ``(T, ...)``."""
+    actions: Action
+    """Refined actions, leaves ``(T, ...)``."""
+    steps: Solution
+    """Per-step exact scores, goal inclusion and status (:func:`optimize._solve.finish`)."""
+    objective: Float[Array, ""]
+    """:func:`exact_objective` of ``actions`` over the non-frozen steps."""
+    initial_objective: Float[Array, ""]
+    """The same at the start."""
+    surrogate_objective: Float[Array, ""]
+    """``J_traj`` (crash surrogate) at ``params`` over the non-frozen steps."""
+    smoothness: Float[Array, ""]
+    """``sum_t |P_C(t+1) - P_C(t)|_F^2`` (unweighted)."""
+    frozen: Bool[Array, " T"]
+    """Steps infeasible at the start, kept as given."""
+    iterations: Int[Array, ""]
+    converged: Bool[Array, ""]
+
+
+def _finite(tree: Any) -> Any:
+    return jax.tree.map(lambda x: jnp.where(jnp.isfinite(x), x, 0.0), tree)
+
+
+def _select(condition: Array, on_true: Any, on_false: Any) -> Any:
+    return jax.tree.map(lambda a, b: jnp.where(condition, a, b), on_true, on_false)
+
+
+def refine_actions(
+    trajectory: ActionProblem,
+    init_params: ActionParams,
+    weights: TrajectoryWeights = TrajectoryWeights(),
+    max_steps: int = 100,
+    rtol: float = 1e-10,
+    patience: int = 5,
+    memory_size: int = 10,
+) -> TrajectorySolution:
+    """Maximize ``J_traj`` over all steps at once (jittable, vmappable; ``max_steps`` static).
+
+    Args:
+      trajectory: stacked problems (:func:`make_trajectory`).
+      init_params: stacked start, normally ``solve_steps(...).params``.
+      weights: :class:`TrajectoryWeights`.
+      max_steps: L-BFGS iterations.
+      rtol, patience: converged after ``patience`` accepted iterations whose loss
+        changes by less than ``rtol (1 + |loss|)``.
+      memory_size: L-BFGS memory.
+
+    Returns:
+      A :class:`TrajectorySolution`; its ``objective >= initial_objective``.
+
+    Examples:
+      >>> import jax, jax.numpy as jnp, jaxscore
+      >>> pairs = [jaxscore.builders.planar_block(alpha=0.1, p_x=x, press_force=30.0) for x in (0.0, 0.1)]
+      >>> trajectory = make_trajectory([s for s, _ in pairs], [jnp.eye(3, 5)] * 2, [jnp.array([1.0, 0, 0])] * 2, force_limit=50.0)
+      >>> start = jax.vmap(params_for_action)(trajectory, jax.tree.map(lambda *x: jnp.stack(x), *[a for _, a in pairs]))
+      >>> result = refine_actions(trajectory, start, max_steps=20)
+      >>> bool(result.objective >= result.initial_objective)
+      True
+    """
+    optimizer = optax.lbfgs(memory_size=memory_size)
+    start = jax.vmap(evaluate_step, in_axes=(0, 0, None, None))(init_params, trajectory, weights.step, weights.force_saturation)
+    include = start.feasible
+    frozen = ~include
+
+    def loss(params: ActionParams) -> Array:
+        evaluation = jax.vmap(evaluate_step, in_axes=(0, 0, None, None))(params, trajectory, weights.step, weights.force_saturation)
+        # Frozen steps keep their parameters (zero gradient below), so only the
+        # smoothness terms see them.
+        total = _total(evaluation.value, evaluation.action, include, weights)
+        ok = jnp.all(jnp.where(include, evaluation.feasible, True))
+        return jnp.where(ok & jnp.isfinite(total), -total, _REJECTED_LOSS)
+
+    def freeze(tree: ActionParams) -> ActionParams:
+        mask = lambda g: jnp.where(frozen.reshape((-1,) + (1,) * (g.ndim - 1)), 0.0, g)  # noqa: E731
+        return ActionParams(base=jnp.zeros_like(tree.base), skew=mask(tree.skew), force=mask(tree.force))
+
+    with jax.numpy_dtype_promotion("standard"):  # optax.lbfgs mixes int32 and int64
+        opt_state = optimizer.init(init_params)
+    value = loss(init_params)
+    state = RefineState(
+        params=init_params,
+        opt_state=opt_state,
+        step=jnp.zeros((), jnp.int32),
+        value=value,
+        scale=jnp.ones((), value.dtype),
+        stall=jnp.zeros((), jnp.int32),
+        done=value >= _REJECTED_LOSS,
+    )
+
+    def body(state: RefineState) -> RefineState:
+        value, grad = jax.value_and_grad(loss)(state.params)
+        grad = freeze(_finite(grad))
+        with jax.numpy_dtype_promotion("standard"):
+            updates, opt_state = optimizer.update(
+                grad, state.opt_state, state.params, value=value, grad=grad, value_fn=loss
+            )
+        updates = freeze(jax.tree.map(lambda u: state.scale * u, _finite(updates)))
+        candidate = optax.apply_updates(state.params, updates)._replace(base=state.params.base)
+        candidate_value = loss(candidate)
+        accept = (candidate_value < _REJECTED_LOSS) & (candidate_value <= state.value)
+        change = jnp.abs(candidate_value - state.value)
+        small = accept & (change <= rtol * (1.0 + jnp.abs(state.value)))
+        stall = jnp.where(small, state.stall + 1, jnp.where(accept, 0, state.stall))
+        scale = jnp.where(accept, jnp.minimum(1.0, 2.0 * state.scale), 0.5 * state.scale)
+        return RefineState(
+            params=_select(accept, candidate, state.params),
+            opt_state=_select(accept, opt_state, state.opt_state),
+            step=state.step + 1,
+            value=jnp.where(accept, candidate_value, state.value),
+            scale=scale,
+            stall=stall,
+            done=(stall >= patience) | (scale < 1e-8),
+        )
+
+    state = jax.lax.while_loop(lambda s: (s.step < max_steps) & ~s.done, body, state)
+
+    initial_actions = start.action
+    refined_actions = jax.vmap(params_to_action)(state.params, trajectory)
+    before = exact_objective(initial_actions, trajectory, weights, include)
+    after = exact_objective(refined_actions, trajectory, weights, include)
+    # Keep the start unless the exact objective improved (the surrogate is a bound).
+    keep = after >= before
+    params = _select(keep, state.params, init_params)
+    actions = jax.vmap(params_to_action)(params, trajectory)
+    steps = jax.vmap(lambda p, problem: finish(p, problem, weights.step, state.step, state.stall >= patience))(params, trajectory)
+    distance, _ = smoothness_terms(actions)
+    return TrajectorySolution(
+        params=params,
+        actions=actions,
+        steps=steps,
+        objective=jnp.maximum(after, before),
+        initial_objective=before,
+        surrogate_objective=-jnp.where(keep, state.value, value),
+        smoothness=distance,
+        frozen=frozen,
+        iterations=state.step,
+        converged=state.stall >= patience,
+    )
+
+
+def default_step_solver(max_steps: int = 100) -> Solver:
+    """The per-step solver used for warm starts (``optimize._solve.make_solver``)."""
+    return make_solver(max_steps=max_steps)

@@ -103,8 +103,10 @@ def test_barrier_keeps_scores_positive_and_step_never_recompiles():
     for _ in range(40):
         state = step(state, problem, WEIGHTS)
         phases.append(int(state.phase))
-        leaves = jax.tree.leaves((state.params, state.opt_state, state.value))
-        assert all(np.all(np.isfinite(np.asarray(x))) for x in leaves if jnp.issubdtype(jnp.asarray(x).dtype, jnp.floating))
+        assert all(np.all(np.isfinite(np.asarray(x))) for x in jax.tree.leaves((state.params, state.value)))
+        # optax's line search keeps +inf sentinels in its state; NaN must never appear.
+        floats = [np.asarray(x) for x in jax.tree.leaves(state.opt_state) if jnp.issubdtype(jnp.asarray(x).dtype, jnp.floating)]
+        assert not any(np.any(np.isnan(x)) for x in floats)
         if state.phase == 1:
             terms = terms_at(state.params, problem, WEIGHTS)
             assert bool(feasible(terms))

@@ -21,8 +21,8 @@ Examples:
   >>> g.engage.shape
   (7, 5, 3)
   >>> w = worst(g)
-  >>> w.value.shape, KINDS[int(w.kind[3, 2])]
-  ((7, 5), 'crash')
+  >>> w.value.shape, KINDS[int(w.kind[3, 2])]  # alpha = 0, p_x = 0: a ground corner slides least firmly
+  ((7, 5), 'slide')
 """
 
 from __future__ import annotations

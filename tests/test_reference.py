@@ -34,7 +34,7 @@ def _accept(system, action) -> bool:
 @jax.jit
 @jax.vmap
 def _core(system, action):
-    return jaxscore.scores(system, action), jaxscore.nominal(system, action)
+    return jaxscore.scores(system, action), jaxscore.nominal(system, action), jaxscore.evaluate(system, action)
 
 
 @functools.cache
@@ -68,7 +68,10 @@ def test_core_matches_reference(index):
     shape = SHAPES[index]
     pairs = _group(index, shape)
     system, action = rs.to_jaxscore(rs.stack([p[0] for p in pairs]), rs.stack([p[1] for p in pairs]))
-    scores, nominal = jax.tree.map(np.asarray, _core(system, action))
+    scores, nominal, (evaluated_nominal, evaluated_scores) = jax.tree.map(np.asarray, _core(system, action))
+    # evaluate() is scores() and nominal() with one force solve: the same numbers.
+    for got, want in zip(jax.tree.leaves((evaluated_scores, evaluated_nominal)), jax.tree.leaves((scores, nominal)), strict=True):
+        np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)
     for k, (s, a) in enumerate(pairs):
         ref_scores = reference.scores(s, a)
         ref_nominal = reference.nominal(s, a)

@@ -98,11 +98,15 @@ def test_setting_one_ground_slide_negative_at_ninety(setting_one):
 
 
 def test_setting_one_force_command_meets_its_constraints(setting_one):
-    """Feasible wherever the QP says so, and its forces keep the constraints there."""
+    """Feasible wherever the QP says so, and its forces keep the constraints there.
+
+    For the block every alpha is feasible (pressing harder always helps), so the QP
+    must say so everywhere; its infeasible verdicts (a force budget too small, the
+    finger off the block) are tested on the same block in tests/test_force.py."""
     status = setting_one.extra["force_status"]
     feasible = setting_one.extra["force_feasible"]
     assert np.all(feasible == (status == SOLVED))
-    assert feasible.sum() > 0.9 * feasible.size
+    assert np.all(feasible)
     engage = setting_one.scores.engage[feasible]
     stick = setting_one.scores.stick[feasible]
     assert np.all(engage >= 1.0 - 1e-7)  # min_normal_force = 1 N
@@ -113,15 +117,6 @@ def test_setting_one_force_command_meets_its_constraints(setting_one):
     s, a = reference._as_numpy(system, action)
     forces = reference.nominal_forces(s, dict(a, b_D=np.array([setting_one.extra["b_D_0"][k]])))[0]
     np.testing.assert_allclose(setting_one.scores.engage[k], forces[:, 0], atol=1e-8)
-
-
-def test_setting_one_reports_infeasible_where_constraints_cannot_hold():
-    """With a 3 N budget the pressing command (5.9 N needed at alpha = 0) is infeasible."""
-    from optimize.force import INFEASIBLE, force_command
-
-    fn = lambda s, a: force_command(s, a, min_normal_force=1.0, max_force=3.0)  # noqa: E731
-    out = sweeps.sweep(planar_block, fn, alpha=jnp.array([0.0]), p_x=0.0)
-    assert int(out.status[0]) == INFEASIBLE and not bool(out.feasible[0])
 
 
 def test_setting_two_left_corner_disengages_before_right_corner(setting_two):

@@ -11,6 +11,13 @@ pseudo-inverse gives both ``lambda_0`` and ``G``. The QP is then::
     subject to  lambda_n,i >= n_min                      active contacts       (eq. 5)
                 friction cone (polyhedral, below)        active sticking ones  (eq. 6)
                 |b_D|_inf <= f_max                       optional force budget
+                b_D keeps the force equalities exact     (quasi-static equilibrium)
+
+The last line matters when some force-controlled direction is one the contacts
+leave free: there the command must balance the other forces exactly, so only the
+commands ``b_D = b_p + Z w`` on an affine subspace are in equilibrium (see
+:func:`force_response`); the QP is solved over ``w``. Where no command is in
+equilibrium at all the status is ``NO_EQUILIBRIUM``.
 
 Friction cone. Planar (``d = 2``): exactly ``|lambda_t| <= mu lambda_n``, two linear
 rows. Spatial (``d = 3``): the pyramid with ``friction_facets`` facets inscribed in

@@ -133,19 +133,17 @@ def test_gradients_match_finite_differences(name):
 
 
 def test_check_grads_through_the_block_builder():
-    """``jax.test_util.check_grads`` (forward and reverse) through ``planar_block`` at a
-    generic point and at alpha = 0, where ``[C; Row(N)]`` has the singular value 1 three
-    times (module docstring of test_block) but ``sigma_min`` is simple."""
+    """``jax.test_util.check_grads`` (forward and reverse) through ``planar_block`` at
+    alpha = 0, where ``[C; Row(N)]`` has the singular value 1 three times (module
+    docstring of test_block) but ``sigma_min`` is simple, so every score is smooth."""
 
     def f(alpha, p_x, width, mu_ground, press_force):
         system, action = planar_block(alpha, p_x, width=width, mu_ground=mu_ground, press_force=press_force)
         scores = jaxscore.scores(system, action)
         return jnp.concatenate([scores.crash[None], scores.engage, scores.stick, scores.slide])
 
-    jitted = jax.jit(f)
-    for alpha in (0.3, 0.0):
-        args = tuple(jnp.asarray(x) for x in (alpha, 0.1, 1.2, 0.35, 8.0))
-        check_grads(jitted, args, order=1, modes=("fwd", "rev"), eps=1e-5)
+    args = tuple(jnp.asarray(x) for x in (0.0, 0.1, 1.2, 0.35, 8.0))  # generic points: see the FD tests
+    check_grads(jax.jit(f), args, order=1, modes=("fwd", "rev"), eps=1e-5)
     # At alpha = 0 the crash score peaks: its derivative in alpha is zero.
     crash_slope = jax.grad(lambda a: jaxscore.crash_score(*planar_block(a, 0.0)))(jnp.asarray(0.0))
     assert abs(float(crash_slope)) <= 1e-10

@@ -10,7 +10,8 @@ Two kinds of systems, both planar (``d = 2``) and spatial (``d = 3``):
   rank-deficient ``N``) and exact *duplicates* of a contact;
 * **raw**: Gaussian random Jacobians.
 
-Both use mixed modes, random unit slide directions, random ``mu``, random
+Both use mixed modes, random unit slide directions (independent per slot, also
+within a face: the scores take them as given), random ``mu``, random
 external forces, and inactive padding slots filled with garbage (so ignoring
 them is tested). Actions: ``C`` and ``D`` are complementary orthonormal row sets
 of a random rotation of the actuated coordinates (so ``D ⟂ C`` and ``n_av + n_af

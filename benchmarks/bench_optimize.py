@@ -54,7 +54,7 @@ def _summary(scores: jaxscore.Scores) -> dict[str, np.ndarray]:
     stick = masked_min(np.asarray(scores.stick), np.asarray(scores.stick_mask))
     slide = masked_min(np.asarray(scores.slide), np.asarray(scores.slide_mask))
     crash = np.asarray(scores.crash)
-    positive = (crash > 0) & np.nan_to_num(engage, nan=1.0) > 0
+    positive = (crash > 0) & (np.nan_to_num(engage, nan=1.0) > 0)
     positive = positive & (np.nan_to_num(stick, nan=1.0) > 0) & (np.nan_to_num(slide, nan=1.0) > 0)
     return dict(crash=crash, engage=engage, stick=stick, slide=slide, positive=positive)
 
@@ -100,6 +100,7 @@ def run_group(problems: list, restarts: int, seed: int) -> dict:
             summary["guards_met"] = np.asarray(out[1])
         summary["run_s"] = run_s
         summary["compile_s"] = compile_s
+        print(f"  {name}: compile {compile_s:.1f} s, run {run_s:.3f} s", file=sys.stderr, flush=True)
         result[name] = summary
     # One problem alone, after compilation (ours: all restarts of one search).
     one = jax.tree.map(lambda x: x[:1], batch)

@@ -144,6 +144,12 @@ def _optax_promotion() -> Any:
     return jax.numpy_dtype_promotion("standard")
 
 
+def _strong(tree: Any) -> Any:
+    # optax's L-BFGS init has weakly typed scalars that its update returns strongly
+    # typed; fixing them here keeps the loop state's types (and jitted steps) stable.
+    return jax.tree.map(lambda x: jax.lax.convert_element_type(x, jnp.asarray(x).dtype), tree)
+
+
 def _finite(tree: Any) -> Any:
     return jax.tree.map(lambda x: jnp.where(jnp.isfinite(x), x, 0.0), tree)
 
@@ -193,7 +199,7 @@ def make_solver(
         value = _phase_loss(terms, weights, phase)
         dtype = value.dtype
         with _optax_promotion():
-            opt_state = optimizer.init(params)
+            opt_state = _strong(optimizer.init(params))
         return SolveState(
             params=params,
             opt_state=opt_state,

@@ -37,7 +37,8 @@ def _robust_limits(ax, values):
     low, high = np.percentile(values, [5, 95])
     low, high = min(low, 0.0), max(high, 0.0)
     span = max(high - low, 1e-9)
-    if values.min() < low - 0.25 * span or values.max() > high + 0.25 * span:
+    # Only clip real spikes (the full range 5x the central one), never a smooth curve.
+    if values.max() - values.min() > 5.0 * span:
         ax.set_ylim(low - 0.25 * span, high + 0.25 * span)
 
 

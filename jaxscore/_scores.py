@@ -151,7 +151,16 @@ def local_velocity_commands(system: ContactSystem, action: Action) -> tuple[Arra
 
 
 def slide_score(system: ContactSystem, action: Action) -> Float[Array, " l"]:
-    """Sliding score (eq. 33) for every contact (meaningful for sliding ones; masked in :func:`scores`)."""
+    """Sliding score (eq. 33) for every contact (meaningful for sliding ones; masked in :func:`scores`).
+
+    float64 uses the shared factorization (:func:`local_velocity_commands`). Lower
+    precisions use the literal per-contact eq. (28): the leverage test ``1 - h_i``
+    and the shift ``r_i / (1 - h_i)`` lose about ``eps * cond(Lambda)^2``, which in
+    float32 misreads rows of moderately conditioned systems (cond ~ 1e2) as
+    independent; the literal form only loses ``eps * cond(Lambda_bar)``.
+    """
+    if jnp.finfo(system.jacobian.dtype).bits < 64:
+        return slide_score_literal(system, action)
     local, scale = local_velocity_commands(system, action)
     return jax.vmap(slide_score_from_local)(local, scale, system.mu)
 

@@ -43,7 +43,7 @@ from optimize.search import search  # noqa: E402
 
 FORCE_LIMIT = 100.0
 MIN_NORMAL_FORCE = 0.1
-WEIGHTS = Weights(crash=1.0, engage=0.0, stick=0.0, slide=0.0)  # w_crash dominates
+WEIGHTS = Weights(crash=1.0, engage=0.0, stick=0.0, slide=0.0, barrier=1e-5)  # w_crash dominates
 
 
 def _summary(scores: jaxscore.Scores) -> dict[str, np.ndarray]:

@@ -10,6 +10,7 @@ import pytest
 import jaxscore
 from optimize._frames import ActionParams, params_from_action, params_to_action, random_params
 from optimize._objective import Weights, crash_surrogate, objective, terms_at
+from optimize._solve import finish
 from optimize.goal import goal_inclusion, make_problem
 from optimize.random_problems import random_problem, to_problem
 
@@ -111,13 +112,17 @@ def test_chart_realizes_goal_on_random_problems(d, n_fingers):
         action = params_to_action(params, problem)
         included, gap, residual = goal_inclusion(problem.system, action, problem.goal_matrix, problem.goal_rhs)
         rows = jnp.concatenate([action.C, action.D])
-        return included, gap, residual, jaxscore.crash_score(problem.system, action), rows @ rows.T
+        # What solve() returns for these parameters (its final bookkeeping, no loop).
+        solution = finish(params, problem, Weights(), jnp.zeros((), jnp.int32), jnp.ones((), bool))
+        return included, gap, residual, jaxscore.crash_score(problem.system, action), rows @ rows.T, solution
 
     keys = jax.random.split(jax.random.key(d), 4)
-    included, gap, residual, crash, gram = jax.jit(jax.vmap(check))(stacked, keys)
+    included, gap, residual, crash, gram, solution = jax.jit(jax.vmap(check))(stacked, keys)
     assert all(bool(p.goal_realizable) for p in problems)  # the generator redraws others
     assert np.all(np.asarray(crash) > 1e-6), crash
     assert np.all(np.asarray(included)), (gap, residual)
+    assert np.all(np.asarray(solution.goal_included)) and np.all(np.asarray(solution.goal_rank_gap) == 0)
+    np.testing.assert_allclose(solution.scores.crash, crash, atol=1e-12)
     np.testing.assert_allclose(gram, np.broadcast_to(np.eye(gram.shape[-1]), gram.shape), atol=1e-9)
 
 

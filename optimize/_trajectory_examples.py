@@ -11,6 +11,7 @@ angle and force. Goal at every step: the block's ``(v_x, v_y, omega) = (1, 0, 0)
 
 from __future__ import annotations
 
+import functools
 from typing import Any, NamedTuple
 
 import jax
@@ -18,13 +19,14 @@ import jax.numpy as jnp
 from jaxtyping import Array
 
 from jaxscore.builders import Body, contact_jacobian, planar_block
+from jaxscore.builders._tilt import tilt_block
 from jaxscore._types import Action, ContactSystem
 
 from ._objective import Weights
 from ._solve import Solution, make_solver
 from .goal import ActionProblem
-from .trajectory import TrajectoryWeights, params_for_action, solve_steps
-from ._trajectory_plan import Builder, plan_problems
+from .trajectory import TrajectoryWeights, exact_objective, params_for_action, refine_actions, solve_steps
+from ._trajectory_plan import Builder, plan_problems, refine_plan
 
 
 class Example(NamedTuple):
@@ -73,13 +75,14 @@ def block_build(theta_t: Array, context_t: tuple[Array, Array]) -> tuple[Contact
 
 
 def block_example(steps: int = 8, start: float = 0.0, dtype: Any = jnp.float64) -> Example:
-    """The ``block`` example (module docstring) with ``steps`` time steps, finger at ``start``."""
+    """The ``block`` example (module docstring) with ``steps`` time steps; the initial
+    plan puts the finger at ``start + 0.2`` at the first step, drifting to ``start``."""
     if steps < 2:
         raise ValueError(f"steps: expected at least 2 time steps, got {steps}")
     phase = jnp.linspace(0.0, 1.0, steps, dtype=dtype)
     mu_ground = 0.2 + 0.15 * jnp.sin(jnp.pi * phase) ** 2
     ridge = jnp.zeros(steps, bool)  # flat ground (the ridge is for tests of masks)
-    theta = jnp.full((steps, 1), start, dtype)
+    theta = (start + 0.2 * (1.0 - phase))[:, None]
 
     def heuristic(mu: Array) -> Action:
         # Press down hard enough that the finger can drag the block, angle 0.
@@ -100,7 +103,45 @@ def block_example(steps: int = 8, start: float = 0.0, dtype: Any = jnp.float64) 
     )
 
 
-EXAMPLES = {"block": block_example}
+def tilt_build(theta_t: Array, phi: Array) -> tuple[ContactSystem, Array, Array]:
+    """Tilted cube at angle ``phi`` with the finger at ``theta_t = (finger_x, finger_y)``
+    (:func:`jaxscore.builders._tilt.tilt_block`); goal: rotate about the edge at 0.1 rad/s."""
+    dtype = theta_t.dtype
+    system, _ = tilt_block(phi, finger_x=theta_t[0], finger_y=theta_t[1], dtype=dtype)
+    G = jnp.zeros((1, 9), dtype).at[0, 4].set(1.0)  # the cube's omega_y
+    return system, G, jnp.array([0.1], dtype)
+
+
+def tilt_example(steps: int = 8, dtype: Any = jnp.float64) -> Example:
+    """Tilting a cube from 0 to 45 degrees about a table edge (ICRA 2019 hybrid servoing
+    example, :func:`jaxscore.builders._tilt.tilt_block`): the plan is where the finger
+    touches the top face, ``theta_t = (finger_x, finger_y)`` in cube sizes (initially
+    ``(0.5, 0.25)``: halfway out, off the centre line), bounded to ``[0.1, 0.95] x
+    [-0.4, 0.4]``; the context is the tilt angle ``phi(t)``."""
+    if steps < 2:
+        raise ValueError(f"steps: expected at least 2 time steps, got {steps}")
+    phi = jnp.linspace(0.0, jnp.pi / 4, steps, dtype=dtype)
+    theta = jnp.tile(jnp.array([[0.5, 0.25]], dtype), (steps, 1))
+
+    def heuristic(phi_t: Array) -> Action:
+        return tilt_block(phi_t, finger_x=0.5, finger_y=0.25, press_force=2.0, dtype=dtype)[1]
+
+    return Example(
+        name="tilt",
+        build=tilt_build,
+        theta=theta,
+        context=phi,
+        lower=jnp.tile(jnp.array([[0.1, -0.4]], dtype), (steps, 1)),
+        upper=jnp.tile(jnp.array([[0.95, 0.4]], dtype), (steps, 1)),
+        n_av=1,
+        force_limit=10.0,
+        weights=TrajectoryWeights(step=Weights(crash=1.0, stick=0.1, barrier=0.05), smoothness=1.0),
+        theta_label="finger position (finger_x, finger_y) in cube sizes",
+        start_actions=jax.vmap(heuristic)(phi),
+    )
+
+
+EXAMPLES = {"block": block_example, "tilt": tilt_example}
 
 
 def example_problems(example: Example, theta: Array | None = None) -> ActionProblem:
@@ -113,3 +154,39 @@ def per_step_optima(example: Example, problems: ActionProblem, max_steps: int = 
     """Independent per-step optima from the example's heuristic actions (the warm start)."""
     start = jax.vmap(params_for_action)(problems, example.start_actions)
     return solve_steps(problems, start, example.weights.step, make_solver(max_steps=max_steps))
+
+
+class ExampleResult(NamedTuple):
+    """Everything :func:`refine_example` computes (a pytree)."""
+
+    per_step: Solution
+    """Independent per-step optima at the initial plan (the "before")."""
+    actions: Any
+    """:class:`optimize.trajectory.TrajectorySolution`: joint action refinement at the initial plan."""
+    plan: Any
+    """:class:`optimize._trajectory_plan.PlanSolution`: plan and actions refined."""
+    before: Array
+    """:func:`optimize.trajectory.exact_objective` of the per-step optima (initial plan)."""
+
+
+@functools.partial(jax.jit, static_argnames=("build", "n_av", "outer_steps", "inner_steps", "per_step_steps"))
+def _refine(build, n_av, theta, context, lower, upper, force_limit, weights, start_actions, outer_steps, inner_steps, per_step_steps):
+    problems = plan_problems(build, theta, context, n_av, force_limit)
+    start = jax.vmap(params_for_action)(problems, start_actions)
+    per_step = solve_steps(problems, start, weights.step, make_solver(max_steps=per_step_steps))
+    actions = refine_actions(problems, per_step.params, weights, max_steps=inner_steps)
+    plan = refine_plan(
+        build, theta, context, per_step.action, lower, upper, n_av, weights, force_limit,
+        outer_steps=outer_steps, inner_steps=inner_steps,
+    )
+    before = exact_objective(per_step.action, problems, weights)
+    return ExampleResult(per_step, actions, plan, before)
+
+
+def refine_example(example: Example, outer_steps: int = 15, inner_steps: int = 40, per_step_steps: int = 100) -> ExampleResult:
+    """Per-step optima, joint action refinement and plan refinement of ``example`` in one jitted call."""
+    return _refine(
+        example.build, example.n_av, example.theta, example.context, example.lower, example.upper,
+        jnp.asarray(example.force_limit, example.theta.dtype), example.weights, example.start_actions,
+        outer_steps=outer_steps, inner_steps=inner_steps, per_step_steps=per_step_steps,
+    )

@@ -384,7 +384,8 @@ def refine_actions(
     patience: int = 5,
     memory_size: int = 10,
 ) -> TrajectorySolution:
-    """Maximize ``J_traj`` over all steps at once (jittable, vmappable; ``max_steps`` static).
+    """Maximize ``J_traj`` over all steps at once (jittable, vmappable; ``max_steps``
+    may be traced, so changing it does not recompile).
 
     Args:
       trajectory: stacked problems (:func:`make_trajectory`).

@@ -174,9 +174,9 @@ def test_objective_gradient_matches_finite_differences():
     fd_u = (f(0.0, -1.0 + h) - f(0.0, -1.0 - h)) / (2 * h)
     assert abs(float(fd_x)) > 1e-3  # the test can fail: the objective does depend on x
     np.testing.assert_allclose([g_x, g_u], [fd_x, fd_u], rtol=1e-5, atol=1e-7)
-    # Forward and reverse mode agree.
-    skew_f = lambda x: objective(params._replace(skew=x), problem, weights)  # noqa: E731
-    np.testing.assert_allclose(jax.jacfwd(skew_f)(params.skew), jax.jacrev(skew_f)(params.skew), atol=1e-9)
+    # Forward mode agrees with reverse mode (jvp along the same direction).
+    _, tangent = jax.jvp(f, (0.0, -1.0), (1.0, 0.0))
+    np.testing.assert_allclose(tangent, g_x, rtol=1e-9, atol=1e-12)
 
 
 def test_no_nan_gradients_on_degenerate_problems():

@@ -7,6 +7,9 @@ Hou & Mason, "Criteria for Maintaining Desired Contacts for Quasi-Static Systems
 from . import builders as builders
 from . import io as io
 from . import sweeps as sweeps
+from ._batch import batch_nominal as batch_nominal
+from ._batch import batch_scores as batch_scores
+from ._batch import sharded_map as sharded_map
 from ._linalg import rank_rtol as rank_rtol
 from ._nominal import force_equalities as force_equalities
 from ._nominal import natural_constraint as natural_constraint

@@ -55,10 +55,28 @@ def _batched(builder: Builder, fn: Callable, flat: dict[str, Array]) -> Any:
     return jax.vmap(lambda point: fn(*builder(**point)))(flat)
 
 
-def _run(builder: Builder, fn: Callable, arrays: dict[str, Array], shape: tuple[int, ...], chunk_size: int | None, progress: bool) -> Any:
+@functools.lru_cache(maxsize=None)
+def _point_function(builder: Builder, fn: Callable) -> Callable:
+    # One callable per (builder, fn): sharded_map caches compiled programs per callable.
+    return lambda point: fn(*builder(**point))
+
+
+def _run(
+    builder: Builder,
+    fn: Callable,
+    arrays: dict[str, Array],
+    shape: tuple[int, ...],
+    chunk_size: int | None,
+    progress: bool,
+    mesh: Any = None,
+) -> Any:
     flat = {k: jnp.broadcast_to(v, shape).reshape(-1) for k, v in arrays.items()}
     size = math.prod(shape)
-    if chunk_size is None or chunk_size >= size:
+    if mesh is not None:
+        from ._batch import sharded_map
+
+        out = sharded_map(_point_function(builder, fn), flat, mesh=mesh, chunk_size=chunk_size)
+    elif chunk_size is None or chunk_size >= size:
         out = _batched(builder, fn, flat)
     else:
         # Fixed-size chunks (the last one padded with its final point) reuse one
@@ -83,6 +101,7 @@ def sweep(
     *,
     chunk_size: int | None = None,
     progress: bool = False,
+    mesh: Any = None,
     **params: ArrayLike,
 ) -> Any:
     """``fn(*builder(**point))`` at every point of the broadcast parameter arrays.
@@ -94,6 +113,10 @@ def sweep(
       chunk_size: evaluate in chunks of this many points (one compiled function,
         bounded memory); default all at once.
       progress: show a tqdm bar (stderr) over chunks.
+      mesh: a ``jax.sharding.Mesh`` with a ``"batch"`` axis (e.g.
+        ``jaxscore._batch.default_mesh()``, all local devices): shard the points
+        over it with :func:`jaxscore.sharded_map` (padded, chunked per device by
+        ``chunk_size``); default one device.
       **params: the builder's parameters; arrays broadcast against each other
         (NumPy rules), scalars stay fixed.
 
@@ -102,7 +125,7 @@ def sweep(
     """
     arrays = {k: jnp.asarray(v) for k, v in params.items()}
     shape = jnp.broadcast_shapes(*(a.shape for a in arrays.values())) if arrays else ()
-    return _run(builder, fn, arrays, tuple(shape), chunk_size, progress)
+    return _run(builder, fn, arrays, tuple(shape), chunk_size, progress, mesh)
 
 
 def grid(
@@ -111,6 +134,7 @@ def grid(
     *,
     chunk_size: int | None = None,
     progress: bool = False,
+    mesh: Any = None,
     **params: ArrayLike,
 ) -> Any:
     """Like :func:`sweep` over the outer product of 1-D parameter arrays.
@@ -128,7 +152,7 @@ def grid(
         view = [1] * len(axes)
         view[position] = -1
         arrays[k] = arrays[k].reshape(view)
-    return _run(builder, fn, arrays, shape, chunk_size, progress)
+    return _run(builder, fn, arrays, shape, chunk_size, progress, mesh)
 
 
 class Worst(NamedTuple):

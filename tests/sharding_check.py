@@ -84,6 +84,13 @@ def main() -> None:
          "max_difference": max_difference(got, want), "crash_shape": list(got.velocity.shape[:1]),
          "result_devices": len(got.velocity.sharding.device_set), "finite": all_finite(got)}
     )
+    # A sweep sharded over all devices equals the plain single-device sweep.
+    from jaxscore.sweeps import grid
+
+    kwargs = dict(alpha=jnp.linspace(-1.4, 1.4, 7), p_x=jnp.linspace(-0.4, 0.4, 3))
+    got = grid(jaxscore.builders.planar_block, mesh=meshes["2"], chunk_size=4, **kwargs)
+    want = grid(jaxscore.builders.planar_block, **kwargs)
+    report["sweep"] = {"max_difference": max_difference(got, want), "shape": list(got.crash.shape)}
     # Gradients through the sharded path equal the single-device ones.
     alpha = jnp.linspace(-0.4, 0.4, 7)
 

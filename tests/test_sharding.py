@@ -63,3 +63,9 @@ def test_result_is_spread_over_the_mesh(report):
 def test_gradient_equals_single_device(report):
     assert report["gradient"]["norm"] > 1e-3
     assert report["gradient"]["max_difference"] <= 1e-12
+
+
+def test_sharded_sweep_equals_single_device(report):
+    # jaxscore.sweeps.grid(..., mesh=...) over 2 of the 4 devices, 21 points padded to 24.
+    assert report["sweep"]["shape"] == [7, 3]
+    assert report["sweep"]["max_difference"] <= 1e-12

@@ -19,7 +19,6 @@ import jax.numpy as jnp
 from jaxtyping import Array
 
 from jaxscore.builders import Body, contact_jacobian, planar_block
-from jaxscore.builders._tilt import tilt_block
 from jaxscore._types import Action, ContactSystem
 
 from ._objective import Weights
@@ -103,45 +102,7 @@ def block_example(steps: int = 8, start: float = 0.0, dtype: Any = jnp.float64) 
     )
 
 
-def tilt_build(theta_t: Array, phi: Array) -> tuple[ContactSystem, Array, Array]:
-    """Tilted cube at angle ``phi`` with the finger at ``theta_t = (finger_x, finger_y)``
-    (:func:`jaxscore.builders._tilt.tilt_block`); goal: rotate about the edge at 0.1 rad/s."""
-    dtype = theta_t.dtype
-    system, _ = tilt_block(phi, finger_x=theta_t[0], finger_y=theta_t[1], dtype=dtype)
-    G = jnp.zeros((1, 9), dtype).at[0, 4].set(1.0)  # the cube's omega_y
-    return system, G, jnp.array([0.1], dtype)
-
-
-def tilt_example(steps: int = 8, dtype: Any = jnp.float64) -> Example:
-    """Tilting a cube from 0 to 45 degrees about a table edge (ICRA 2019 hybrid servoing
-    example, :func:`jaxscore.builders._tilt.tilt_block`): the plan is where the finger
-    touches the top face, ``theta_t = (finger_x, finger_y)`` in cube sizes (initially
-    ``(0.5, 0.25)``: halfway out, off the centre line), bounded to ``[0.1, 0.95] x
-    [-0.4, 0.4]``; the context is the tilt angle ``phi(t)``."""
-    if steps < 2:
-        raise ValueError(f"steps: expected at least 2 time steps, got {steps}")
-    phi = jnp.linspace(0.0, jnp.pi / 4, steps, dtype=dtype)
-    theta = jnp.tile(jnp.array([[0.5, 0.25]], dtype), (steps, 1))
-
-    def heuristic(phi_t: Array) -> Action:
-        return tilt_block(phi_t, finger_x=0.5, finger_y=0.25, press_force=2.0, dtype=dtype)[1]
-
-    return Example(
-        name="tilt",
-        build=tilt_build,
-        theta=theta,
-        context=phi,
-        lower=jnp.tile(jnp.array([[0.1, -0.4]], dtype), (steps, 1)),
-        upper=jnp.tile(jnp.array([[0.95, 0.4]], dtype), (steps, 1)),
-        n_av=1,
-        force_limit=10.0,
-        weights=TrajectoryWeights(step=Weights(crash=1.0, stick=0.1, barrier=0.05), smoothness=1.0),
-        theta_label="finger position (finger_x, finger_y) in cube sizes",
-        start_actions=jax.vmap(heuristic)(phi),
-    )
-
-
-EXAMPLES = {"block": block_example, "tilt": tilt_example}
+EXAMPLES = {"block": block_example}
 
 
 def example_problems(example: Example, theta: Array | None = None) -> ActionProblem:

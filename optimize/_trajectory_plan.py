@@ -228,7 +228,7 @@ def refine_plan(
     def inner(theta: Array, actions: Action) -> tuple[ActionProblem, TrajectorySolution]:
         problems = plan_problems(build, theta, context, n_av, force_limit, min_normal_force)
         start = jax.vmap(params_for_action)(problems, actions)
-        return problems, refine_actions(problems, start, weights, max_steps=inner_steps)
+        return problems, refine_actions(problems, start, weights, max_steps=inner_steps, polish=False)
 
     # The first scan iteration evaluates the initial plan; start "best" empty.
     shapes = jax.eval_shape(lambda: inner(theta, init_actions)[1])

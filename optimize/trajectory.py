@@ -36,7 +36,9 @@ check keeps the loop out of ill-conditioned actions where the least-squares
 
 :func:`refine_actions` maximizes ``J_traj`` with ``optax.lbfgs`` in one jitted
 ``jax.lax.while_loop`` over all steps at once, starting from given parameters
-(normally the per-step optima of :func:`solve_steps`). Steps that are infeasible at
+(normally the per-step optima of :func:`solve_steps`), after a first pass of the
+same loop on each step alone (``jax.vmap``) that polishes the warm start on this
+objective (module docstring of :func:`refine_actions`). Steps that are infeasible at
 the start are *frozen* (kept as given, their ``J_t`` left out, flagged in the
 result): the barrier objective has no finite value there. Every accepted iteration
 keeps all other steps feasible and lowers the loss, and the result is the start
@@ -375,39 +377,16 @@ def _select(condition: Array, on_true: Any, on_false: Any) -> Any:
     return jax.tree.map(lambda a, b: jnp.where(condition, a, b), on_true, on_false)
 
 
-def refine_actions(
+def _refine_loop(
     trajectory: ActionProblem,
     init_params: ActionParams,
-    weights: TrajectoryWeights = TrajectoryWeights(),
-    max_steps: int = 100,
-    rtol: float = 1e-10,
-    patience: int = 5,
-    memory_size: int = 10,
-) -> TrajectorySolution:
-    """Maximize ``J_traj`` over all steps at once (jittable, vmappable; ``max_steps``
-    may be traced, so changing it does not recompile).
-
-    Args:
-      trajectory: stacked problems (:func:`make_trajectory`).
-      init_params: stacked start, normally ``solve_steps(...).params``.
-      weights: :class:`TrajectoryWeights`.
-      max_steps: L-BFGS iterations.
-      rtol, patience: converged after ``patience`` accepted iterations whose loss
-        changes by less than ``rtol (1 + |loss|)``.
-      memory_size: L-BFGS memory.
-
-    Returns:
-      A :class:`TrajectorySolution`; its ``objective >= initial_objective``.
-
-    Examples:
-      >>> import jax, jax.numpy as jnp, jaxscore
-      >>> pairs = [jaxscore.builders.planar_block(alpha=0.1, p_x=x, press_force=30.0) for x in (0.0, 0.1)]
-      >>> trajectory = make_trajectory([s for s, _ in pairs], [jnp.eye(3, 5)] * 2, [jnp.array([1.0, 0, 0])] * 2, force_limit=50.0)
-      >>> start = jax.vmap(params_for_action)(trajectory, jax.tree.map(lambda *x: jnp.stack(x), *[a for _, a in pairs]))
-      >>> result = refine_actions(trajectory, start, max_steps=20)
-      >>> bool(result.objective >= result.initial_objective)
-      True
-    """
+    weights: TrajectoryWeights,
+    max_steps: Any,
+    rtol: float,
+    patience: int,
+    memory_size: int,
+) -> tuple[RefineState, StepEvaluation, Array]:
+    """The L-BFGS loop on ``-J_traj``: final state, start evaluation, start loss."""
     optimizer = optax.lbfgs(memory_size=memory_size)
     start = jax.vmap(evaluate_step, in_axes=(0, 0, None, None))(init_params, trajectory, weights.step, weights.force_saturation)
     include = start.feasible
@@ -464,6 +443,68 @@ def refine_actions(
         )
 
     state = jax.lax.while_loop(lambda s: (s.step < max_steps) & ~s.done, body, state)
+    return state, start, value
+
+
+def refine_actions(
+    trajectory: ActionProblem,
+    init_params: ActionParams,
+    weights: TrajectoryWeights = TrajectoryWeights(),
+    max_steps: int = 100,
+    rtol: float = 1e-10,
+    patience: int = 5,
+    memory_size: int = 10,
+    per_step_steps: Any = None,
+    polish: bool = True,
+) -> TrajectorySolution:
+    """Maximize ``J_traj`` over all steps at once (jittable, vmappable; ``max_steps``
+    may be traced, so changing it does not recompile).
+
+    Args:
+      trajectory: stacked problems (:func:`make_trajectory`).
+      init_params: stacked start, normally ``solve_steps(...).params``.
+      weights: :class:`TrajectoryWeights`.
+      max_steps: L-BFGS iterations.
+      rtol, patience: converged after ``patience`` accepted iterations whose loss
+        changes by less than ``rtol (1 + |loss|)``.
+      memory_size: L-BFGS memory.
+      per_step_steps: iterations of a first, independent per-step pass (the same
+        loop on each step alone, ``jax.vmap``-ed; default ``max_steps``; 0 skips it).
+        The warm start usually comes from :func:`optimize.solve`, whose objective
+        lacks the force saturation and residual check, so each step is first
+        polished on this objective alone with its own line search; with zero
+        smoothness weights that pass already is the independent per-step optimum and
+        the joint loop can only confirm it.
+      polish: static switch for that pass (False: not even compiled; for warm starts
+        that already optimize this objective, as in :func:`refine_plan`'s iterations).
+
+    Returns:
+      A :class:`TrajectorySolution`; its ``objective >= initial_objective``.
+
+    Examples:
+      >>> import jax, jax.numpy as jnp, jaxscore
+      >>> pairs = [jaxscore.builders.planar_block(alpha=0.1, p_x=x, press_force=30.0) for x in (0.0, 0.1)]
+      >>> trajectory = make_trajectory([s for s, _ in pairs], [jnp.eye(3, 5)] * 2, [jnp.array([1.0, 0, 0])] * 2, force_limit=50.0)
+      >>> start = jax.vmap(params_for_action)(trajectory, jax.tree.map(lambda *x: jnp.stack(x), *[a for _, a in pairs]))
+      >>> result = refine_actions(trajectory, start, max_steps=20)
+      >>> bool(result.objective >= result.initial_objective)
+      True
+    """
+    per_step_steps = max_steps if per_step_steps is None else per_step_steps
+
+    def alone(problem: ActionProblem, params: ActionParams) -> ActionParams:
+        one = lambda tree: jax.tree.map(lambda x: x[None], tree)  # noqa: E731
+        state, _, _ = _refine_loop(one(problem), one(params), weights, per_step_steps, rtol, patience, memory_size)
+        return jax.tree.map(lambda x: x[0], state.params)
+
+    polished = jax.vmap(alone)(trajectory, init_params) if polish else init_params
+    start = jax.vmap(evaluate_step, in_axes=(0, 0, None, None))(init_params, trajectory, weights.step, weights.force_saturation)
+    include = start.feasible
+    frozen = ~include
+    # A step infeasible at the start stays frozen (the per-step pass cannot move it).
+    state, _, value = _refine_loop(trajectory, polished, weights, max_steps, rtol, patience, memory_size)
+    value = jax.vmap(evaluate_step, in_axes=(0, 0, None, None))(init_params, trajectory, weights.step, weights.force_saturation)
+    value = -_total(value.value, value.action, include, weights)
 
     initial_actions = start.action
     refined_actions = jax.vmap(params_to_action)(state.params, trajectory)

@@ -13,7 +13,7 @@ import scipy.linalg
 
 import jaxscore
 from optimize._trajectory_examples import block_build, block_example, example_problems, refine_example
-from optimize._trajectory_plan import plan_gradient, plan_problems, problem_at
+from optimize._trajectory_plan import plan_gradient, problem_at
 from optimize._solve import RESULTS
 from optimize.trajectory import (
     evaluate_step,
@@ -24,7 +24,7 @@ from optimize.trajectory import (
     subspace_distance,
 )
 
-refine = jax.jit(refine_actions)  # max_steps is traced: one compilation
+refine = jax.jit(refine_actions, static_argnames="polish")  # max_steps is traced: one compilation
 STEPS = 60
 
 
@@ -85,9 +85,9 @@ def test_large_smoothness_weight_shrinks_subspace_distance(result, problems, exa
 def test_zero_smoothness_equals_independent_per_step_refinement(result, problems, example):
     start = result.per_step.params
     weights = example.weights._replace(smoothness=0.0)
-    joint = refine(problems, start, weights, max_steps=400)
+    joint = refine(problems, start, weights, max_steps=200)
     value = lambda actions, problem: exact_step_objective(actions, problem, weights.step, weights.force_saturation)  # noqa: E731
-    single = lambda p, s: refine(jax.tree.map(lambda x: x[None], p), jax.tree.map(lambda x: x[None], s), weights, max_steps=400)  # noqa: E731
+    single = lambda p, s: refine(jax.tree.map(lambda x: x[None], p), jax.tree.map(lambda x: x[None], s), weights, max_steps=200)  # noqa: E731
     for t in range(problems.goal_rhs.shape[0]):
         problem = jax.tree.map(lambda x: x[t], problems)
         alone = single(problem, jax.tree.map(lambda x: x[t], start))
@@ -95,8 +95,8 @@ def test_zero_smoothness_equals_independent_per_step_refinement(result, problems
         alone_t = jax.tree.map(lambda x: x[0], alone.actions)
         # Same optimum: equal values; the objective is flat in the pushing angle
         # near it, so the actions agree only to the solver's tolerance there.
-        np.testing.assert_allclose(value(joint_t, problem), value(alone_t, problem), rtol=1e-5)
-        assert float(subspace_distance(joint_t.C, alone_t.C)) < 1e-3
+        np.testing.assert_allclose(value(joint_t, problem), value(alone_t, problem), rtol=1e-6)
+        assert float(subspace_distance(joint_t.C, alone_t.C)) < 1e-4
 
 
 def test_envelope_gradient_matches_finite_differences(result, problems, example):
@@ -106,9 +106,11 @@ def test_envelope_gradient_matches_finite_differences(result, problems, example)
     gradient = plan_gradient(theta, converged.params, problems, example.build, example.context, weights)
 
     def value(theta_new):
-        moved = plan_problems(example.build, theta_new, example.context, example.n_av, example.force_limit)
-        start = jax.vmap(params_for_action)(moved, converged.actions)
-        return float(refine(moved, start, weights, max_steps=300).surrogate_objective)
+        # V at a nearby plan: re-solve from the converged parameters in the smooth
+        # chart at the new plan (problem_at), so the start is the same action family.
+        systems, G, b_G = jax.vmap(example.build)(theta_new, example.context)
+        moved = jax.vmap(problem_at)(problems, systems, G, b_G)
+        return float(refine(moved, converged.params, weights, max_steps=300).surrogate_objective)
 
     h = 1e-4
     for t in (0, 2):

@@ -8,7 +8,7 @@ from jaxtyping import ArrayLike
 from .._types import Action, ContactSystem
 from ._rigid import Body, contact_jacobian, slide_direction_for
 
-GRAVITY = 9.81
+from ._block import GRAVITY
 
 
 def lever_block(

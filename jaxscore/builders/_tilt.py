@@ -9,7 +9,7 @@ from jaxtyping import ArrayLike
 from .._types import Action, ContactSystem
 from ._rigid import Body, contact_jacobian
 
-GRAVITY = 9.81
+from ._block import GRAVITY
 
 
 def tilt_block(

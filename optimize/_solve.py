@@ -222,6 +222,15 @@ def make_solver(
 
         value, grad = jax.value_and_grad(value_fn)(state.params)
         grad = _finite(grad)._replace(base=jnp.zeros_like(state.params.base))
+        # Feasibility phase with the velocity scores (crash, slide) already positive:
+        # fix the forces first and keep the velocity command (e.g. an OCHS start).
+        here = terms_at(state.params, problem, weights)
+        n_l = here.engage.shape[0]
+        velocity_args = jnp.concatenate([here.barrier_args[:1], here.barrier_args[1 + 2 * n_l :]])
+        velocity_mask = jnp.concatenate([here.barrier_mask[:1], here.barrier_mask[1 + 2 * n_l :]])
+        velocity_ok = jnp.all(jnp.where(velocity_mask, velocity_args > 0, True))
+        freeze = (phase == 0) & velocity_ok
+        grad = grad._replace(skew=jnp.where(freeze, 0.0, grad.skew))
         with _optax_promotion():
             updates, opt_state = optimizer.update(
                 grad, state.opt_state, state.params, value=value, grad=grad, value_fn=value_fn

@@ -54,9 +54,11 @@ def initial_params(problem: ActionProblem, key: Array, restarts: int, from_ochs:
 
 def _merit(solution: Solution) -> Array:
     ok = (solution.status == RESULTS.successful) | (solution.status == RESULTS.max_steps_reached)
-    finite = jnp.where(jnp.isfinite(solution.objective), solution.objective, -1e300)
+    finite = jnp.where(jnp.isfinite(solution.objective), solution.objective, -1e9)
     count = jnp.sum(solution.negative, axis=-1).astype(finite.dtype)
-    return jnp.where(ok, finite, -1e301 - count)
+    # Failures rank below every success, then by fewer non-positive scores, then by
+    # S_crash (offsets small enough not to be absorbed in float64).
+    return jnp.where(ok, finite, -1e12 - 1e3 * count + solution.scores.crash)
 
 
 def search(

@@ -158,9 +158,10 @@ def params_from_action(problem: ActionProblem, action: Action, key: Array | None
     Exact (``C`` reproduced, with its sign) when ``C``'s rows are orthonormal, lie in
     the chart (goal rows in the compatible space, extra rows outside it) and are in
     :func:`column_order`'s order; otherwise the nearest chart point by a masked QR.
-    ``D`` is always rebuilt as the complement of ``C``, so ``b_D`` is kept only when
-    ``action.D`` is that complement in the same order (as for the baselines with
-    ``n_af <= 1``). ``key`` completes the frame (default ``jax.random.key(0)``).
+    ``D`` is always rebuilt as the complement of ``C``; the force command is carried
+    over as a generalized force, ``b_D' = D' D^T b_D`` (exact when ``D'`` spans
+    ``D``'s rows, whatever their sign or order). ``key`` completes the frame (default
+    ``jax.random.key(0)``).
     """
     n_a = problem.system.n_actuated
     n_u = problem.system.n - n_a
@@ -170,4 +171,8 @@ def params_from_action(problem: ActionProblem, action: Action, key: Array | None
     order = column_order(problem)
     target = filler.at[:, order[: problem.n_av]].set(action.C[:, n_u:].T.astype(dtype))
     base = _block_rotation(problem.basis.T @ target, problem)
-    return _with_force(base, problem, action.b_D)
+    rebuilt_D = params_to_action(_with_force(base, problem, None), problem).D
+    # The rebuilt D may differ from action.D by sign or order: keep the commanded
+    # generalized force D^T b_D, not the coefficients.
+    b_D = rebuilt_D @ (action.D.T.astype(dtype) @ action.b_D.astype(dtype))
+    return _with_force(base, problem, b_D)

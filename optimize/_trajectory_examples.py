@@ -24,7 +24,8 @@ from jaxscore._types import Action, ContactSystem
 from ._objective import Weights
 from ._solve import Solution, make_solver
 from .goal import ActionProblem
-from .trajectory import TrajectoryWeights, exact_objective, params_for_action, refine_actions, solve_steps
+from ._frames import params_from_action
+from .trajectory import TrajectoryWeights, exact_objective, refine_actions, solve_steps
 from ._trajectory_plan import Builder, plan_problems, refine_plan
 
 
@@ -113,7 +114,7 @@ def example_problems(example: Example, theta: Array | None = None) -> ActionProb
 
 def per_step_optima(example: Example, problems: ActionProblem, max_steps: int = 100) -> Solution:
     """Independent per-step optima from the example's heuristic actions (the warm start)."""
-    start = jax.vmap(params_for_action)(problems, example.start_actions)
+    start = jax.vmap(params_from_action)(problems, example.start_actions)
     return solve_steps(problems, start, example.weights.step, make_solver(max_steps=max_steps))
 
 
@@ -133,7 +134,7 @@ class ExampleResult(NamedTuple):
 @functools.partial(jax.jit, static_argnames=("build", "n_av", "outer_steps", "inner_steps", "per_step_steps"))
 def _refine(build, n_av, theta, context, lower, upper, force_limit, weights, start_actions, outer_steps, inner_steps, per_step_steps):
     problems = plan_problems(build, theta, context, n_av, force_limit)
-    start = jax.vmap(params_for_action)(problems, start_actions)
+    start = jax.vmap(params_from_action)(problems, start_actions)
     per_step = solve_steps(problems, start, weights.step, make_solver(max_steps=per_step_steps))
     actions = refine_actions(problems, per_step.params, weights, max_steps=inner_steps)
     plan = refine_plan(

@@ -53,13 +53,13 @@ from jaxscore._types import Action, ContactSystem
 
 from ._frames import ActionParams
 from ._solve import RESULTS
+from ._frames import params_from_action
 from .goal import ActionProblem, make_problem, rank_tolerance
 from .trajectory import (
     TrajectorySolution,
     TrajectoryWeights,
     _total,
     evaluate_step,
-    params_for_action,
     refine_actions,
 )
 
@@ -227,7 +227,7 @@ def refine_plan(
 
     def inner(theta: Array, actions: Action) -> tuple[ActionProblem, TrajectorySolution]:
         problems = plan_problems(build, theta, context, n_av, force_limit, min_normal_force)
-        start = jax.vmap(params_for_action)(problems, actions)
+        start = jax.vmap(params_from_action)(problems, actions)
         return problems, refine_actions(problems, start, weights, max_steps=inner_steps, polish=False)
 
     # The first scan iteration evaluates the initial plan; start "best" empty.

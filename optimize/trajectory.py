@@ -276,7 +276,7 @@ def trajectory_objective(
       >>> import jax, jax.numpy as jnp, jaxscore
       >>> pairs = [jaxscore.builders.planar_block(alpha=0.0, p_x=x, press_force=30.0) for x in (0.0, 0.1)]
       >>> trajectory = make_trajectory([s for s, _ in pairs], [jnp.eye(3, 5)] * 2, [jnp.array([1.0, 0, 0])] * 2)
-      >>> params = jax.vmap(params_for_action)(trajectory, jax.tree.map(lambda *x: jnp.stack(x), *[a for _, a in pairs]))
+      >>> params = jax.vmap(params_from_action)(trajectory, jax.tree.map(lambda *x: jnp.stack(x), *[a for _, a in pairs]))
       >>> bool(jnp.isfinite(trajectory_objective(params, trajectory)))
       True
     """
@@ -310,21 +310,6 @@ def exact_objective(
 
 
 # --------------------------------------------------------------------------- solve
-
-
-def params_for_action(problem: ActionProblem, action: Action) -> ActionParams:
-    """Chart parameters of ``action`` in ``problem``, keeping its commanded force vector.
-
-    :func:`optimize._frames.params_from_action` rebuilds ``D`` as the complement of
-    ``C`` and keeps ``b_D`` as is, which flips the force when the rebuilt ``D`` has the
-    other sign (or order). Here ``b_D`` is re-expressed in the rebuilt ``D``:
-    ``b_D' = D' D^T b_D`` (the commanded generalized force ``D^T b_D`` projected onto
-    ``D'``'s rows), exact when ``D'`` spans ``D``'s rows.
-    """
-    rebuilt = params_to_action(params_from_action(problem, action), problem)
-    b_D = rebuilt.D @ _commanded_force(action)
-    return params_from_action(problem, dataclasses.replace(action, b_D=b_D))
-
 
 
 def solve_steps(
@@ -485,7 +470,7 @@ def refine_actions(
       >>> import jax, jax.numpy as jnp, jaxscore
       >>> pairs = [jaxscore.builders.planar_block(alpha=0.1, p_x=x, press_force=30.0) for x in (0.0, 0.1)]
       >>> trajectory = make_trajectory([s for s, _ in pairs], [jnp.eye(3, 5)] * 2, [jnp.array([1.0, 0, 0])] * 2, force_limit=50.0)
-      >>> start = jax.vmap(params_for_action)(trajectory, jax.tree.map(lambda *x: jnp.stack(x), *[a for _, a in pairs]))
+      >>> start = jax.vmap(params_from_action)(trajectory, jax.tree.map(lambda *x: jnp.stack(x), *[a for _, a in pairs]))
       >>> result = refine_actions(trajectory, start, max_steps=20)
       >>> bool(result.objective >= result.initial_objective)
       True

@@ -87,7 +87,9 @@ def test_chart_orthonormal_and_roundtrip():
     np.testing.assert_allclose(action.b_D, [-12.0], atol=1e-9)
     back = params_to_action(params_from_action(problem, action, jax.random.key(9)), problem)
     np.testing.assert_allclose(back.C, action.C, atol=1e-10)
-    np.testing.assert_allclose(back.b_D, action.b_D, atol=1e-9)
+    # The rebuilt D may have the other sign: the commanded generalized force is what
+    # must survive (comparing b_D alone passed while the force was reversed).
+    np.testing.assert_allclose(back.D.T @ back.b_D, action.D.T @ action.b_D, atol=1e-9)
 
 
 def _random_problems(count, d, n_fingers, seed):
@@ -197,3 +199,16 @@ def test_no_nan_gradients_on_degenerate_problems():
         assert all(np.all(np.isfinite(np.asarray(x))) for x in jax.tree.leaves(terms))
         grads = jax.grad(objective)(params, problem, Weights(engage=0.1, stick=0.1, slide=1.0))
         assert all(np.all(np.isfinite(np.asarray(x))) for x in jax.tree.leaves(grads))
+
+
+def test_params_from_action_keeps_the_commanded_force_when_D_flips():
+    # D is rebuilt as C's complement; an action whose D has the other sign must keep
+    # its generalized force D^T b_D, not its coefficients b_D.
+    import dataclasses
+
+    problem = block_problem(force_limit=50.0)
+    action = params_to_action(random_params(problem, jax.random.key(3), b_D=jnp.array([-12.0])), problem)
+    flipped = dataclasses.replace(action, D=-action.D, b_D=-action.b_D)
+    back = params_to_action(params_from_action(problem, flipped, jax.random.key(9)), problem)
+    np.testing.assert_allclose(back.D.T @ back.b_D, action.D.T @ action.b_D, atol=1e-9)
+    np.testing.assert_allclose(back.C, action.C, atol=1e-10)

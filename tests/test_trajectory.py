@@ -14,12 +14,12 @@ import scipy.linalg
 import jaxscore
 from optimize._trajectory_examples import block_build, block_example, example_problems, refine_example
 from optimize._trajectory_plan import plan_gradient, problem_at
+from optimize._frames import params_from_action
 from optimize._solve import RESULTS
 from optimize.trajectory import (
     evaluate_step,
     exact_step_objective,
     make_trajectory,
-    params_for_action,
     refine_actions,
     subspace_distance,
 )
@@ -150,8 +150,8 @@ def test_steps_with_different_contact_counts_are_padded():
     # The padded step evaluates exactly like the unpadded one.
     alone = make_trajectory([three], [G], [b_G], force_limit=50.0)
     step = lambda traj, t: jax.tree.map(lambda x: x[t], traj)  # noqa: E731
-    padded_eval = evaluate_step(params_for_action(step(trajectory, 0), action), step(trajectory, 0), jaxscore_weights())
-    plain_eval = evaluate_step(params_for_action(step(alone, 0), action), step(alone, 0), jaxscore_weights())
+    padded_eval = evaluate_step(params_from_action(step(trajectory, 0), action), step(trajectory, 0), jaxscore_weights())
+    plain_eval = evaluate_step(params_from_action(step(alone, 0), action), step(alone, 0), jaxscore_weights())
     assert float(padded_eval.value) == pytest.approx(float(plain_eval.value), rel=1e-10)
     assert bool(padded_eval.feasible) == bool(plain_eval.feasible)
 

@@ -15,10 +15,14 @@ from __future__ import annotations
 import dataclasses
 import functools
 import sys
+from typing import Any
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array
+
+from jaxscore._batch import sharded_map
 
 from ._frames import ActionParams, params_from_action, params_to_action, random_params
 from ._objective import Weights
@@ -92,6 +96,12 @@ def _search_chunk(problems: ActionProblem, keys: Array, weights: Weights, restar
     return jax.vmap(lambda p, k: search(p, k, restarts, weights, solver, from_ochs))(problems, keys)
 
 
+@functools.lru_cache(maxsize=None)
+def _search_one(restarts: int, weights: Weights, solver: Solver, from_ochs: bool) -> Any:
+    # One callable per configuration: sharded_map caches its compiled program per callable.
+    return lambda problem, key: search(problem, key, restarts, weights, solver, from_ochs)
+
+
 def search_batch(
     problems: ActionProblem,
     key: Array,
@@ -101,12 +111,16 @@ def search_batch(
     from_ochs: bool = True,
     chunk_size: int = 256,
     progress: bool | None = None,
+    mesh: Any = None,
 ) -> Solution:
     """:func:`search` over a batch of problems (leaves stacked on axis 0).
 
     Chunks of ``chunk_size`` systems go through one compiled ``jit(vmap(search))``
     (the last chunk is padded by repeating a problem, so it reuses the compilation);
     ``progress`` shows a tqdm bar on stderr (default: when there is more than one chunk).
+    With ``mesh`` (a ``jax.sharding.Mesh`` with a ``"batch"`` axis, e.g.
+    ``jaxscore._batch.default_mesh()``) each chunk is sharded over its devices with
+    :func:`jaxscore.sharded_map`.
 
     Returns:
       The per-problem best :class:`Solution`, leaves stacked on axis 0.
@@ -126,7 +140,10 @@ def search_batch(
     for start in chunks:
         index = np.minimum(np.arange(start, start + size), count - 1)
         chunk = jax.tree.map(lambda x: x[index], problems)
-        result = _search_chunk(chunk, keys[index], weights, restarts, solver, from_ochs)
+        if mesh is None:
+            result = _search_chunk(chunk, keys[index], weights, restarts, solver, from_ochs)
+        else:
+            result = sharded_map(_search_one(restarts, weights, solver, from_ochs), chunk, keys[index], mesh=mesh)
         take = min(size, count - start)
         outputs.append(jax.tree.map(lambda x: x[:take], result))
     return jax.tree.map(lambda *xs: jnp.concatenate(xs, axis=0), *outputs)

@@ -166,3 +166,23 @@ def test_search_batch_over_systems_and_restarts():
         exact = jaxscore.scores(problem.system, action)
         np.testing.assert_allclose(exact.engage, best.scores.engage[index], rtol=1e-9)
         assert float(exact.crash) > 0.4
+
+
+def test_search_batch_sharded_over_a_mesh_equals_the_plain_batch():
+    # The mesh path goes through jaxscore.sharded_map; on this machine's one device
+    # it must give the plain path's answer.
+    from jaxscore._batch import default_mesh
+
+    problems = [block_problem(p_x=x) for x in (-0.2, 0.1, 0.3)]
+    stacked = jax.tree.map(lambda *x: jnp.stack(x), *problems)
+    # The two paths compile to different programs whose rounding differs at 1e-16;
+    # the iterative solve carries that up to its own tolerance along flat directions
+    # of the objective (seen: 1.8e-6 in one entry of C), so the optimum's value is
+    # compared tightly and the action to the solver's tolerance.
+    plain = search_batch(stacked, jax.random.key(1), restarts=RESTARTS, weights=WEIGHTS, chunk_size=3)
+    sharded = search_batch(stacked, jax.random.key(1), restarts=RESTARTS, weights=WEIGHTS, chunk_size=3, mesh=default_mesh())
+    assert sharded.status.shape == (3,)
+    np.testing.assert_array_equal(np.asarray(sharded.status), np.asarray(plain.status))
+    np.testing.assert_allclose(sharded.objective, plain.objective, rtol=1e-9)
+    np.testing.assert_allclose(sharded.action.C, plain.action.C, atol=1e-5)
+    np.testing.assert_allclose(sharded.scores.crash, plain.scores.crash, atol=1e-8)

@@ -48,13 +48,11 @@ import optax
 from jaxtyping import Array, Bool, Float
 
 from jaxscore import _linalg
-from jaxscore._nominal import natural_constraint
 from jaxscore._types import Action, ContactSystem
 
-from ._frames import ActionParams
+from ._frames import ActionParams, params_from_action
 from ._solve import RESULTS
-from ._frames import params_from_action
-from .goal import ActionProblem, make_problem, rank_tolerance
+from .goal import ActionProblem, goal_velocity, make_problem, rank_tolerance
 from .trajectory import (
     TrajectorySolution,
     TrajectoryWeights,
@@ -73,15 +71,11 @@ def problem_at(reference: ActionProblem, system: ContactSystem, G: Array, b_G: A
     follow the new system smoothly (module docstring) and equal the reference's when
     the system and goal do.
     """
-    n, n_a = system.n, system.n_actuated
-    n_u = n - n_a
+    n_a = system.n_actuated
+    n_u = system.n - n_a
     dtype = system.jacobian.dtype
-    natural = natural_constraint(system)
-    stacked = jnp.concatenate([natural, G], axis=0)  # [N; G]
-    stacked_pinv = _linalg.pinv(stacked)
-    rhs = jnp.concatenate([jnp.zeros(natural.shape[0], dtype), b_G])
-    velocity = stacked_pinv @ rhs  # v* = [N; G]^+ [0; b_G]
-    block = (jnp.eye(n, dtype=dtype) - stacked_pinv @ stacked)[:, n_u:]  # P_null[:, actuated]
+    velocity, null_projector, _ = goal_velocity(system, G, b_G)  # v* = [N; G]^+ [0; b_G]
+    block = null_projector[:, n_u:]  # P_null[:, actuated]
     # Compatible directions: the null space of that block (goal.py's rule, singular
     # values <= rank_tolerance, i.e. eigenvalues of block^T block <= its square).
     tolerance = rank_tolerance(dtype)

@@ -90,18 +90,27 @@ def _rank(matrix: Array) -> Array:
     return _linalg.rank_from_projector(_linalg.row_space_projector(matrix))
 
 
+def goal_velocity(system: ContactSystem, G: Array, b_G: Array) -> tuple[Array, Array, Array]:
+    """``v* = [N; G]^+ [0; b_G]``, the projector onto ``Null([N; G])``, and the
+    relative residual of ``N v* = 0, G v* = b_G`` (nonzero: the goal contradicts N)."""
+    natural = natural_constraint(system)
+    dtype = natural.dtype
+    stacked = jnp.concatenate([natural, G], axis=0)  # [N; G]
+    stacked_pinv = _linalg.pinv(stacked)
+    rhs = jnp.concatenate([jnp.zeros(natural.shape[0], dtype), b_G])
+    velocity = stacked_pinv @ rhs
+    residual = _linalg.safe_norm(stacked @ velocity - rhs) / (1.0 + _linalg.safe_norm(b_G))
+    null_projector = jnp.eye(system.n, dtype=dtype) - stacked_pinv @ stacked
+    return velocity, null_projector, residual
+
+
 def goal_space(system: ContactSystem, G: Array, b_G: Array) -> dict[str, Array]:
     """Jittable core of :func:`make_problem`: basis, ranks, ``v*`` and residuals."""
     n, n_a = system.n, system.n_actuated
     n_u = n - n_a
     dtype = system.jacobian.dtype
     natural = natural_constraint(system)
-    stacked = jnp.concatenate([natural, G], axis=0)  # [N; G]
-    stacked_pinv = _linalg.pinv(stacked)
-    rhs = jnp.concatenate([jnp.zeros(natural.shape[0], dtype), b_G])
-    velocity = stacked_pinv @ rhs
-    residual = _linalg.safe_norm(stacked @ velocity - rhs) / (1.0 + _linalg.safe_norm(b_G))
-    null_projector = jnp.eye(n, dtype=dtype) - stacked_pinv @ stacked  # onto Null([N; G])
+    velocity, null_projector, residual = goal_velocity(system, G, b_G)  # onto Null([N; G])
     rank_stacked = n - _linalg.rank_from_projector(null_projector)
     rank_natural = _rank(natural)
     if n_a == 0:

@@ -7,6 +7,8 @@ repeated singular values, rank-deficient ``N``, ``sigma_min = 0`` or zero veloci
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
@@ -178,12 +180,17 @@ def slide_score_literal(system: ContactSystem, action: Action) -> Float[Array, "
     return jax.vmap(one)(jnp.arange(system.n_contacts))
 
 
-def _scores_from_forces(system: ContactSystem, action: Action, contact_force: Array) -> Scores:
+def contact_scores(system: ContactSystem, action: Action, contact_force: Array) -> Scores:
+    """The per-contact scores (eqs. 19, 20, 33), masked, from given contact forces.
+
+    ``crash`` is left 0: callers that need it (:func:`scores`, or the optimizer with
+    its smooth surrogate) fill it in, so its SVDs are not paid twice.
+    """
     active = system.active
     stick_mask = jnp.logical_and(active, ~system.sliding)
     slide_mask = jnp.logical_and(active, system.sliding)
     return Scores(
-        crash=crash_score(system, action),
+        crash=jnp.zeros((), contact_force.dtype),
         engage=jnp.where(active, engage_score(contact_force), 0.0),
         stick=jnp.where(stick_mask, stick_score(contact_force, system.mu), 0.0),
         slide=jnp.where(slide_mask, slide_score(system, action), 0.0),
@@ -191,6 +198,10 @@ def _scores_from_forces(system: ContactSystem, action: Action, contact_force: Ar
         stick_mask=stick_mask,
         slide_mask=slide_mask,
     )
+
+
+def _scores_from_forces(system: ContactSystem, action: Action, contact_force: Array) -> Scores:
+    return dataclasses.replace(contact_scores(system, action, contact_force), crash=crash_score(system, action))
 
 
 def scores(system: ContactSystem, action: Action) -> Scores:

@@ -42,7 +42,7 @@ from jaxtyping import Array, Bool, Float
 
 from jaxscore import _linalg
 from jaxscore._nominal import natural_constraint, nominal_forces
-from jaxscore._scores import crash_score, engage_score, slide_score, stick_score
+from jaxscore._scores import contact_scores, crash_score
 from jaxscore._types import Action, ContactSystem
 
 from ._frames import ActionParams, params_to_action
@@ -119,17 +119,15 @@ def score_terms(action: Action, problem: ActionProblem, temperature: Array) -> S
     """Scores and barrier arguments of an action (exact except ``S~_crash``)."""
     system = problem.system
     contact_force, _, _ = nominal_forces(system, action)
-    active = system.active
-    stick_mask = active & ~system.sliding
-    slide_mask = active & system.sliding
+    exact = contact_scores(system, action, contact_force)  # the core's masked contact scores
     crash = crash_surrogate(system, action.C, temperature)
-    engage = jnp.where(active, engage_score(contact_force), 0.0)
-    stick = jnp.where(stick_mask, stick_score(contact_force, system.mu), 0.0)
-    slide = jnp.where(slide_mask, slide_score(system, action), 0.0)
+    engage, stick, slide = exact.engage, exact.stick, exact.slide
     args = jnp.concatenate([crash[None], engage - problem.min_normal_force, stick, slide])
-    mask = jnp.concatenate([jnp.ones(1, bool), active, stick_mask, slide_mask])
+    mask = jnp.concatenate([jnp.ones(1, bool), exact.engage_mask, exact.stick_mask, exact.slide_mask])
     force_scale = jax.lax.stop_gradient(1.0 + _linalg.safe_norm(system.external_force) + problem.min_normal_force)
-    return ScoreTerms(crash, engage, stick, slide, active, stick_mask, slide_mask, args, mask, force_scale)
+    return ScoreTerms(
+        crash, engage, stick, slide, exact.engage_mask, exact.stick_mask, exact.slide_mask, args, mask, force_scale
+    )
 
 
 def feasible(terms: ScoreTerms) -> Array:

@@ -57,7 +57,7 @@ from .trajectory import (
     TrajectorySolution,
     TrajectoryWeights,
     _total,
-    evaluate_step,
+    evaluate_steps,
     refine_actions,
 )
 
@@ -120,7 +120,7 @@ def plan_value(
     (its ``theta``-gradient at the inner optimum is ``dV/dtheta``, module docstring)."""
     systems, G, b_G = jax.vmap(build)(theta, context)
     problems = jax.vmap(problem_at)(reference, systems, G, b_G)
-    evaluation = jax.vmap(evaluate_step, in_axes=(0, 0, None, None))(params, problems, weights.step, weights.force_saturation)
+    evaluation = evaluate_steps(params, problems, weights)
     include = jnp.ones_like(evaluation.feasible)
     return _total(evaluation.value, evaluation.action, include, weights) - plan_regularizer(theta, plan_smoothness)
 

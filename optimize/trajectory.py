@@ -58,13 +58,13 @@ import numpy as np
 import optax
 from jaxtyping import Array, Bool, Float, Int
 
-from jaxscore._nominal import nominal_forces
 from jaxscore._scores import crash_score
 from jaxscore._types import Action, ContactSystem
 
 from ._frames import ActionParams, params_from_action, params_to_action
 from ._objective import ScoreTerms, Weights, feasible, objective_from_terms, score_terms
 from ._solve import Solution, Solver, finish, make_solver, solve
+from ._trajectory_terms import saturate_force_barriers, smooth_terms
 from .goal import ActionProblem, make_problem
 
 # Relative force-equality residual above which a step counts as infeasible.
@@ -84,6 +84,10 @@ class TrajectoryWeights(NamedTuple):
     """``w_force`` on ``sum_t |D(t+1)^T b_D(t+1) - D(t)^T b_D(t)|^2`` (per N^2)."""
     force_saturation: float = 100.0
     """``c`` (N): force barrier arguments enter as ``s c / (s + c)`` (module docstring)."""
+    kink_smoothing: float = 1e-2
+    """``delta``: the stick and slide scores' absolute values are smoothed to
+    ``sqrt(x^2 + delta^2 s^2)`` (:mod:`optimize._trajectory_terms`), a lower bound
+    within ``delta`` of the exact slide score (``delta (1 + |F|)`` N of the stick score)."""
 
 
 # --------------------------------------------------------------------------- input
@@ -229,28 +233,22 @@ class StepEvaluation(NamedTuple):
     """Relative residual of the force equalities."""
 
 
-def saturate_force_barriers(terms: ScoreTerms, saturation: Any) -> ScoreTerms:
-    """Force barrier arguments ``s`` replaced by ``s c / (s + c)`` where ``s > 0`` (module docstring)."""
-    n_l = terms.engage.shape[0]
-    index = jnp.arange(terms.barrier_args.shape[0])
-    is_force = (index >= 1) & (index < 1 + 2 * n_l)
-    args = terms.barrier_args
-    positive = args > 0
-    safe = jnp.where(positive, args, 1.0)
-    saturated = jnp.where(positive, safe * saturation / (safe + saturation), args)
-    return terms._replace(barrier_args=jnp.where(is_force, saturated, args))
-
-
-def evaluate_step(params: ActionParams, problem: ActionProblem, weights: Weights, saturation: Any = 100.0) -> StepEvaluation:
-    """The action of ``params`` with its score terms, ``J_t`` and feasibility."""
+def evaluate_step(params: ActionParams, problem: ActionProblem, weights: Weights, saturation: Any = 100.0, delta: Any = 1e-2) -> StepEvaluation:
+    """The action of ``params`` with its smooth score terms (:func:`optimize._trajectory_terms.smooth_terms`),
+    ``J_t`` and feasibility."""
     action = params_to_action(params, problem)
-    terms = score_terms(action, problem, jnp.asarray(weights.temperature))
-    terms = saturate_force_barriers(terms, saturation)
-    _, _, residual = nominal_forces(problem.system, action)
+    terms, residual = smooth_terms(action, problem, weights.temperature, delta, saturation)
     scale = 1.0 + jnp.linalg.norm(problem.system.external_force) + jnp.linalg.norm(action.b_D)
     relative = residual / jax.lax.stop_gradient(scale)
     ok = feasible(terms) & (relative <= RESIDUAL_TOLERANCE)
     return StepEvaluation(action, terms, objective_from_terms(terms, weights), ok, relative)
+
+
+def evaluate_steps(params: ActionParams, trajectory: ActionProblem, weights: "TrajectoryWeights") -> StepEvaluation:
+    """:func:`evaluate_step` at every step (stacked)."""
+    return jax.vmap(evaluate_step, in_axes=(0, 0, None, None, None))(
+        params, trajectory, weights.step, weights.force_saturation, weights.kink_smoothing
+    )
 
 
 def smoothness_terms(actions: Action) -> tuple[Array, Array]:
@@ -280,7 +278,7 @@ def trajectory_objective(
       >>> bool(jnp.isfinite(trajectory_objective(params, trajectory)))
       True
     """
-    evaluation = jax.vmap(evaluate_step, in_axes=(0, 0, None, None))(params, trajectory, weights.step, weights.force_saturation)
+    evaluation = evaluate_steps(params, trajectory, weights)
     include = jnp.ones_like(evaluation.feasible)
     total = _total(evaluation.value, evaluation.action, include, weights)
     return jnp.where(jnp.all(evaluation.feasible), total, -jnp.inf)
@@ -352,6 +350,12 @@ class TrajectorySolution(NamedTuple):
     """Steps infeasible at the start, kept as given."""
     iterations: Int[Array, ""]
     converged: Bool[Array, ""]
+    optimum: ActionParams
+    """The loop's optimum of ``J_traj`` (smooth terms), before the exact-score
+    safeguard (equals ``params`` where ``kept``)."""
+    kept: Bool[Array, ""]
+    """Whether the refined parameters were returned (False: the start, because the
+    exact objective did not improve)."""
 
 
 def _finite(tree: Any) -> Any:
@@ -373,12 +377,12 @@ def _refine_loop(
 ) -> tuple[RefineState, StepEvaluation, Array]:
     """The L-BFGS loop on ``-J_traj``: final state, start evaluation, start loss."""
     optimizer = optax.lbfgs(memory_size=memory_size)
-    start = jax.vmap(evaluate_step, in_axes=(0, 0, None, None))(init_params, trajectory, weights.step, weights.force_saturation)
+    start = evaluate_steps(init_params, trajectory, weights)
     include = start.feasible
     frozen = ~include
 
     def loss(params: ActionParams) -> Array:
-        evaluation = jax.vmap(evaluate_step, in_axes=(0, 0, None, None))(params, trajectory, weights.step, weights.force_saturation)
+        evaluation = evaluate_steps(params, trajectory, weights)
         # Frozen steps keep their parameters (zero gradient below), so only the
         # smoothness terms see them.
         total = _total(evaluation.value, evaluation.action, include, weights)
@@ -429,6 +433,42 @@ def _refine_loop(
 
     state = jax.lax.while_loop(lambda s: (s.step < max_steps) & ~s.done, body, state)
     return state, start, value
+
+
+class InnerOptimum(NamedTuple):
+    """Result of :func:`inner_optimum` (a pytree)."""
+
+    params: ActionParams
+    value: Float[Array, ""]
+    """``J_traj`` (smooth terms) at ``params``."""
+    gradient_norm: Float[Array, ""]
+    """``|dJ_traj/dp|`` at ``params`` (stationarity check of the envelope theorem)."""
+    iterations: Int[Array, ""]
+    converged: Bool[Array, ""]
+
+
+def inner_optimum(
+    trajectory: ActionProblem,
+    init_params: ActionParams,
+    weights: TrajectoryWeights = TrajectoryWeights(),
+    max_steps: Any = 200,
+    rtol: float = 1e-12,
+    patience: int = 5,
+    memory_size: int = 10,
+) -> InnerOptimum:
+    """The joint L-BFGS optimum of the smooth ``J_traj`` from ``init_params``: no
+    per-step pass, no exact-score safeguard. It is the ``V(theta) = max_p J_traj``
+    whose gradient :func:`optimize._trajectory_plan.plan_gradient` computes."""
+    state, start, _ = _refine_loop(trajectory, init_params, weights, max_steps, rtol, patience, memory_size)
+    include = start.feasible
+
+    def value(params: ActionParams) -> Array:
+        evaluation = evaluate_steps(params, trajectory, weights)
+        return _total(evaluation.value, evaluation.action, include, weights)
+
+    gradient = jax.grad(value)(state.params)
+    norm = jnp.sqrt(sum(jnp.sum(g * g) for g in (gradient.skew, gradient.force)))
+    return InnerOptimum(state.params, -state.value, norm, state.step, state.stall >= patience)
 
 
 def refine_actions(
@@ -483,12 +523,12 @@ def refine_actions(
         return jax.tree.map(lambda x: x[0], state.params)
 
     polished = jax.vmap(alone)(trajectory, init_params) if polish else init_params
-    start = jax.vmap(evaluate_step, in_axes=(0, 0, None, None))(init_params, trajectory, weights.step, weights.force_saturation)
+    start = evaluate_steps(init_params, trajectory, weights)
     include = start.feasible
     frozen = ~include
     # A step infeasible at the start stays frozen (the per-step pass cannot move it).
     state, _, value = _refine_loop(trajectory, polished, weights, max_steps, rtol, patience, memory_size)
-    value = jax.vmap(evaluate_step, in_axes=(0, 0, None, None))(init_params, trajectory, weights.step, weights.force_saturation)
+    value = evaluate_steps(init_params, trajectory, weights)
     value = -_total(value.value, value.action, include, weights)
 
     initial_actions = start.action
@@ -512,6 +552,8 @@ def refine_actions(
         frozen=frozen,
         iterations=state.step,
         converged=state.stall >= patience,
+        optimum=state.params,
+        kept=keep,
     )
 
 

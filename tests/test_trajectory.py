@@ -14,17 +14,20 @@ import scipy.linalg
 import jaxscore
 from optimize._trajectory_examples import block_build, block_example, example_problems, refine_example
 from optimize._trajectory_plan import plan_gradient, problem_at
-from optimize._frames import params_from_action
+from optimize._frames import params_from_action, params_to_action
 from optimize._solve import RESULTS
 from optimize.trajectory import (
     evaluate_step,
+    evaluate_steps,
     exact_step_objective,
+    inner_optimum,
     make_trajectory,
     refine_actions,
     subspace_distance,
 )
 
 refine = jax.jit(refine_actions, static_argnames="polish")  # max_steps is traced: one compilation
+inner = jax.jit(inner_optimum)
 STEPS = 60
 
 
@@ -75,8 +78,8 @@ def test_plan_refinement_improves_within_bounds_and_keeps_goal(result, example):
 
 def test_large_smoothness_weight_shrinks_subspace_distance(result, problems, example):
     start = result.per_step.params
-    free = refine(problems, start, example.weights._replace(smoothness=0.0), max_steps=STEPS)
-    smooth = refine(problems, start, example.weights._replace(smoothness=10.0), max_steps=STEPS)
+    free = refine(problems, start, example.weights._replace(smoothness=0.0), max_steps=STEPS, per_step_steps=STEPS)
+    smooth = refine(problems, start, example.weights._replace(smoothness=10.0), max_steps=STEPS, per_step_steps=STEPS)
     assert float(free.smoothness) > 0.5  # the per-step optima do jump
     assert float(smooth.smoothness) < 0.2 * float(free.smoothness)
     assert np.all(smooth.steps.goal_included)
@@ -85,43 +88,46 @@ def test_large_smoothness_weight_shrinks_subspace_distance(result, problems, exa
 def test_zero_smoothness_equals_independent_per_step_refinement(result, problems, example):
     start = result.per_step.params
     weights = example.weights._replace(smoothness=0.0)
-    joint = refine(problems, start, weights, max_steps=200)
-    value = lambda actions, problem: exact_step_objective(actions, problem, weights.step, weights.force_saturation)  # noqa: E731
-    single = lambda p, s: refine(jax.tree.map(lambda x: x[None], p), jax.tree.map(lambda x: x[None], s), weights, max_steps=200)  # noqa: E731
-    for t in range(problems.goal_rhs.shape[0]):
-        problem = jax.tree.map(lambda x: x[t], problems)
-        alone = single(problem, jax.tree.map(lambda x: x[t], start))
-        joint_t = jax.tree.map(lambda x: x[t], joint.actions)
-        alone_t = jax.tree.map(lambda x: x[0], alone.actions)
-        # Same optimum: equal values; the objective is flat in the pushing angle
-        # near it, so the actions agree only to the solver's tolerance there.
-        np.testing.assert_allclose(value(joint_t, problem), value(alone_t, problem), rtol=1e-6)
-        assert float(subspace_distance(joint_t.C, alone_t.C)) < 1e-4
+    # Only the joint loop (one L-BFGS over all steps, shared line search) ...
+    joint = refine(problems, start, weights, max_steps=300, per_step_steps=0)
+    # ... against only the per-step pass (vmap of the loop on each step alone).
+    alone = refine(problems, start, weights, max_steps=0, per_step_steps=300)
+    values = lambda params: evaluate_steps(params, problems, weights).value  # noqa: E731
+    # The smooth objective both maximize (the returned actions may be the start where
+    # the exact-score safeguard applies: compare the optima).
+    np.testing.assert_allclose(values(joint.optimum), values(alone.optimum), rtol=1e-8)
+    assert np.all(values(alone.optimum) > values(start) - 1e-12)
+    joint_actions = jax.vmap(params_to_action)(joint.optimum, problems)
+    alone_actions = jax.vmap(params_to_action)(alone.optimum, problems)
+    # The objective is flat in the pushing angle near the optimum: the subspaces
+    # agree to the solver's tolerance there.
+    assert float(jnp.max(jax.vmap(subspace_distance)(joint_actions.C, alone_actions.C))) < 1e-4
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="OPEN BUG (docs/trajectory.md): on the 4-step block the envelope gradient at step 0 is -1.43 "
-    "while central differences of re-solved optima give +0.36 (h=1e-4) and +0.58 (h=1e-2)",
-)
 def test_envelope_gradient_matches_finite_differences(result, problems, example):
     weights = example.weights
-    converged = refine(problems, result.per_step.params, weights, max_steps=300)
+    polished = refine(problems, result.per_step.params, weights, max_steps=300, per_step_steps=300)
+    optimum = inner(problems, polished.params, weights, 500)
+    # The envelope theorem needs a stationary inner optimum of a smooth objective.
+    assert bool(optimum.converged) and float(optimum.gradient_norm) < 1e-4
     theta = example.theta
-    gradient = plan_gradient(theta, converged.params, problems, example.build, example.context, weights)
+    gradient = plan_gradient(theta, optimum.params, problems, example.build, example.context, weights)
 
     def value(theta_new):
-        # V at a nearby plan: re-solve from the converged parameters in the smooth
+        # V at a nearby plan: re-solved from the optimum's parameters in the smooth
         # chart at the new plan (problem_at), so the start is the same action family.
         systems, G, b_G = jax.vmap(example.build)(theta_new, example.context)
         moved = jax.vmap(problem_at)(problems, systems, G, b_G)
-        return float(refine(moved, converged.params, weights, max_steps=300).surrogate_objective)
+        again = inner(moved, optimum.params, weights, 500)
+        assert bool(again.converged)
+        return float(again.value)
 
-    h = 1e-2  # the inner solve stops at ~1e-6 in value: h must dominate that noise
-    for t in (0, 2):
+    h = 1e-3
+    for t in (0, 3):
         step = jnp.zeros_like(theta).at[t, 0].set(h)
         difference = (value(theta + step) - value(theta - step)) / (2 * h)
-        assert difference == pytest.approx(float(gradient[t, 0]), rel=2e-2, abs=2e-3)
+        assert abs(float(gradient[t, 0])) > 0.1  # a real slope, not two zeros agreeing
+        assert difference == pytest.approx(float(gradient[t, 0]), rel=1e-3)
 
 
 def test_problem_at_reproduces_reference_chart(problems, example):

@@ -86,6 +86,12 @@ class SolveState(NamedTuple):
     """0 feasibility, 1 barrier."""
     value: Float[Array, ""]
     """Loss (of the current phase) at ``params``."""
+    grad: ActionParams
+    """Its gradient (sanitized), so a step evaluates the loss once, at its candidate."""
+    velocity_ok: Bool[Array, ""]
+    """The velocity scores (crash, slide) are positive at ``params``."""
+    refresh: Bool[Array, ""]
+    """The phase just changed: the next step only re-evaluates ``value`` and ``grad``."""
     scale: Float[Array, ""]
     """Step multiplier, halved on each rejected step."""
     stall: Int[Array, ""]
@@ -138,6 +144,14 @@ def _phase_loss(terms: ScoreTerms, weights: Weights, phase: Array) -> Array:
     return jnp.where(phase == 1, barrier, feasibility_penalty(terms))
 
 
+def _velocity_ok(terms: ScoreTerms) -> Array:
+    """Whether the velocity scores (crash, slide) are positive (force scores ignored)."""
+    n_l = terms.engage.shape[0]
+    args = jnp.concatenate([terms.barrier_args[:1], terms.barrier_args[1 + 2 * n_l :]])
+    mask = jnp.concatenate([terms.barrier_mask[:1], terms.barrier_mask[1 + 2 * n_l :]])
+    return jnp.all(jnp.where(mask, args > 0, True))
+
+
 def _optax_promotion() -> Any:
     # optax.lbfgs mixes int32 counters with int64/float arrays, which fails under
     # jax_numpy_dtype_promotion='strict'; its internals get standard promotion.
@@ -166,6 +180,7 @@ def make_solver(
     rtol: float = 1e-8,
     patience: int = 5,
     memory_size: int = 10,
+    linesearch_steps: int = 20,
 ) -> Solver:
     """A :class:`Solver`.
 
@@ -178,12 +193,15 @@ def make_solver(
         loss changes by less than ``rtol * (1 + |loss|)``.
       patience: see ``rtol``.
       memory_size: L-BFGS memory.
+      linesearch_steps: most loss evaluations of one L-BFGS zoom line search. Under
+        ``vmap`` every lane waits for the slowest search, so this caps a step's cost.
 
     Equal arguments give the same (cached) :class:`Solver`, so jitted functions that
     take it as a static argument compile once.
     """
     if method == "lbfgs":
-        optimizer = optax.lbfgs(memory_size=memory_size)
+        linesearch = optax.scale_by_zoom_linesearch(max_linesearch_steps=linesearch_steps, initial_guess_strategy="one")
+        optimizer = optax.lbfgs(memory_size=memory_size, linesearch=linesearch)
     elif method == "adam":
         schedule = optax.cosine_decay_schedule(learning_rate, max(max_steps, 1), alpha=1e-3)
         optimizer = optax.with_extra_args_support(optax.adam(schedule))
@@ -193,21 +211,33 @@ def make_solver(
     def loss(params: ActionParams, problem: ActionProblem, weights: Weights, phase: Array) -> Array:
         return _phase_loss(terms_at(params, problem, weights), weights, phase)
 
-    def init(params: ActionParams, problem: ActionProblem, weights: Weights) -> SolveState:
+    def evaluate(params: ActionParams, problem: ActionProblem, weights: Weights, phase: Array) -> tuple[Array, Any]:
         terms = terms_at(params, problem, weights)
-        phase = feasible(terms).astype(jnp.int32)
-        value = _phase_loss(terms, weights, phase)
-        dtype = value.dtype
+        is_feasible = feasible(terms)
+        barrier_loss = jnp.where(is_feasible, -objective_from_terms(terms, weights), _REJECTED_LOSS)
+        value = jnp.where(phase == 1, barrier_loss, feasibility_penalty(terms))
+        return value, (is_feasible, _velocity_ok(terms), barrier_loss)
+
+    value_and_grad = jax.value_and_grad(evaluate, has_aux=True)
+
+    def init(params: ActionParams, problem: ActionProblem, weights: Weights) -> SolveState:
+        zero = jnp.zeros((), jnp.int32)
+        (_, (is_feasible, _, _)), _ = value_and_grad(params, problem, weights, zero)
+        phase = is_feasible.astype(jnp.int32)
+        (value, (_, velocity_ok, _)), grad = value_and_grad(params, problem, weights, phase)
         with _optax_promotion():
             opt_state = _strong(optimizer.init(params))
         return SolveState(
             params=params,
             opt_state=opt_state,
-            step=jnp.zeros((), jnp.int32),
+            step=zero,
             phase=phase,
             value=value,
-            scale=jnp.ones((), dtype),
-            stall=jnp.zeros((), jnp.int32),
+            grad=_finite(grad)._replace(base=jnp.zeros_like(params.base)),
+            velocity_ok=velocity_ok,
+            refresh=jnp.zeros((), bool),
+            scale=jnp.ones((), value.dtype),
+            stall=zero,
             best_params=params,
             best_phase=phase,
             best_value=value,
@@ -220,40 +250,38 @@ def make_solver(
         def value_fn(p: ActionParams) -> Array:
             return loss(p, problem, weights, phase)
 
-        value, grad = jax.value_and_grad(value_fn)(state.params)
-        grad = _finite(grad)._replace(base=jnp.zeros_like(state.params.base))
         # Feasibility phase with the velocity scores (crash, slide) already positive:
         # fix the forces first and keep the velocity command (e.g. an OCHS start).
-        here = terms_at(state.params, problem, weights)
-        n_l = here.engage.shape[0]
-        velocity_args = jnp.concatenate([here.barrier_args[:1], here.barrier_args[1 + 2 * n_l :]])
-        velocity_mask = jnp.concatenate([here.barrier_mask[:1], here.barrier_mask[1 + 2 * n_l :]])
-        velocity_ok = jnp.all(jnp.where(velocity_mask, velocity_args > 0, True))
-        freeze = (phase == 0) & velocity_ok
-        grad = grad._replace(skew=jnp.where(freeze, 0.0, grad.skew))
+        freeze = (phase == 0) & state.velocity_ok
+        grad = state.grad._replace(skew=jnp.where(freeze, 0.0, state.grad.skew))
         with _optax_promotion():
             updates, opt_state = optimizer.update(
-                grad, state.opt_state, state.params, value=value, grad=grad, value_fn=value_fn
+                grad, state.opt_state, state.params, value=state.value, grad=grad, value_fn=value_fn
             )
-        updates = jax.tree.map(lambda u: state.scale * u, _finite(updates))
+        # A refresh step (right after entering the barrier phase) only re-evaluates the
+        # loss and gradient of the new phase at the current point.
+        updates = jax.tree.map(lambda u: jnp.where(state.refresh, 0.0, state.scale * u), _finite(updates))
+        opt_state = _select(state.refresh, state.opt_state, opt_state)
         candidate = optax.apply_updates(state.params, updates)._replace(base=state.params.base)
 
-        terms = terms_at(candidate, problem, weights)
-        now_feasible = feasible(terms)
-        candidate_value = _phase_loss(terms, weights, phase)
+        # The one loss evaluation of the step (an L-BFGS line search adds its own).
+        (candidate_value, (now_feasible, velocity_ok, barrier_loss)), candidate_grad = value_and_grad(
+            candidate, problem, weights, phase
+        )
+        candidate_grad = _finite(candidate_grad)._replace(base=jnp.zeros_like(state.params.base))
         accept = jnp.isfinite(candidate_value) & ((phase == 0) | now_feasible)
         params = _select(accept, candidate, state.params)
         opt_state = _select(accept, opt_state, state.opt_state)
         scale = jnp.where(accept, jnp.minimum(1.0, 2.0 * state.scale), 0.5 * state.scale)
 
         change = jnp.abs(candidate_value - state.value)
-        small = accept & (phase == 1) & (change <= rtol * (1.0 + jnp.abs(state.value)))
+        small = accept & (phase == 1) & ~state.refresh & (change <= rtol * (1.0 + jnp.abs(state.value)))
         stall = jnp.where(small, state.stall + 1, jnp.where(accept, 0, state.stall))
 
         enter = (phase == 0) & accept & now_feasible
         new_phase = jnp.where(enter, 1, phase)
         value = jnp.where(accept, candidate_value, state.value)
-        value = jnp.where(enter, _phase_loss(terms, weights, new_phase), value)
+        value = jnp.where(enter, barrier_loss, value)
         with _optax_promotion():
             fresh = optimizer.init(params)
         opt_state = _select(enter, fresh, opt_state)
@@ -267,6 +295,9 @@ def make_solver(
             step=state.step + 1,
             phase=new_phase,
             value=value,
+            grad=_select(accept, candidate_grad, state.grad),
+            velocity_ok=jnp.where(accept, velocity_ok, state.velocity_ok),
+            refresh=enter,
             scale=scale,
             stall=jnp.where(enter, 0, stall),
             best_params=_select(better, params, state.best_params),
@@ -279,8 +310,14 @@ def make_solver(
 
 
 def default_solver() -> Solver:
-    """The solver :func:`solve` uses when none is given (``make_solver("lbfgs")``)."""
-    return make_solver("lbfgs")
+    """The solver :func:`solve` uses when none is given: L-BFGS, 40 steps, line searches
+    of at most 5 evaluations (``make_solver("lbfgs", 40, linesearch_steps=5)``).
+
+    Under ``vmap`` a step costs what the slowest lane's line search costs, so the cap
+    matters more than the step count; measured against other settings in
+    docs/optimize.md.
+    """
+    return make_solver("lbfgs", max_steps=40, linesearch_steps=5)
 
 
 def _raise_if_failed(status: np.ndarray) -> None:
@@ -328,6 +365,18 @@ def finish(params: ActionParams, problem: ActionProblem, weights: Weights, steps
     )
 
 
+def run_stage(solver: Solver, problem: ActionProblem, params: ActionParams, weights: Weights) -> SolveState:
+    """``solver.step`` in a ``jax.lax.while_loop`` from ``params`` until done or ``max_steps``."""
+
+    def cond(state: SolveState) -> Array:
+        return (state.step < solver.max_steps) & ~state.done
+
+    def body(state: SolveState) -> SolveState:
+        return solver.step(state, problem, weights)
+
+    return jax.lax.while_loop(cond, body, solver.init(params, problem, weights))
+
+
 def solve(
     problem: ActionProblem,
     init_params: ActionParams,
@@ -342,7 +391,7 @@ def solve(
       init_params: start (:func:`optimize._frames.random_params` or
         :func:`optimize._frames.params_from_action`).
       weights: objective weights.
-      solver: :func:`make_solver` result (default L-BFGS, 100 steps).
+      solver: a :func:`make_solver` result (default :func:`default_solver`).
       throw: raise (at run time, also under ``jit``) when the status is a failure
         (not ``successful`` or ``max_steps_reached``).
 
@@ -360,14 +409,7 @@ def solve(
       (True, True)
     """
     solver = default_solver() if solver is None else solver
-
-    def cond(state: SolveState) -> Array:
-        return (state.step < solver.max_steps) & ~state.done
-
-    def body(state: SolveState) -> SolveState:
-        return solver.step(state, problem, weights)
-
-    state = jax.lax.while_loop(cond, body, solver.init(init_params, problem, weights))
+    state = run_stage(solver, problem, init_params, weights)
     converged = state.done & (state.best_phase == 1)
     solution = finish(state.best_params, problem, weights, state.step, converged)
     if throw:

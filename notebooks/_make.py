@@ -1,10 +1,11 @@
-"""Generate the example notebooks (tour, lever, tilt) without outputs.
+"""Generate the example notebooks (tour, lever, tilt; refine_block, refine_tilt, refine_mjx) without outputs.
 
-Run: python notebooks/_make.py   (CI executes them: pytest --nbmake notebooks/)
+Run: python notebooks/_make.py [NAME ...]   (CI executes them: pytest --nbmake notebooks/)
 """
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 import nbformat
@@ -214,8 +215,122 @@ def tilt() -> list:
     ]
 
 
+def refine_block() -> list:
+    return [
+        new_markdown_cell(
+            '# Refining a block-pushing trajectory (issue #6)\n\nThe paper\'s planar block is pushed right at 1 m/s over ground whose friction rises from 0.2 to 0.35 and back.\nThe plan\'s free parameter is where the finger presses, `p_x(t)`; the actions choose the pushing angle and force.\nWe compare: independent per-step optima (the "before"), joint action refinement (smoothness term on consecutive\nvelocity-controlled subspaces), and plan refinement by the envelope-theorem gradient (see `docs/trajectory.md`).\nSmall sizes keep this notebook fast; `jaxscore refine block --steps 8 --out figs/` runs a larger one.'
+        ),
+        new_code_cell(
+            'import jax\njax.config.update("jax_enable_x64", True)\nimport matplotlib\nmatplotlib.use("Agg")\nimport matplotlib.pyplot as plt\nimport numpy as np\nfrom optimize._trajectory_examples import block_example, refine_example\n\nexample = block_example(4)\nresult = refine_example(example, outer_steps=6, inner_steps=30)\nprint(f"objective: per-step optima {float(result.before):.4f}, actions refined {float(result.actions.objective):.4f}, "\n      f"plan refined {float(result.plan.objective):.4f}")\nassert float(result.plan.objective) >= float(result.before)\nassert bool(np.all(result.plan.solution.steps.goal_included))'
+        ),
+        new_code_cell(
+            'steps = np.arange(example.theta.shape[0])\nbefore, after = result.per_step.scores, result.plan.solution.steps.scores\nfig, axes = plt.subplots(1, 3, figsize=(12, 3))\naxes[0].plot(steps, before.crash, "o--", label="before"); axes[0].plot(steps, after.crash, "o-", label="after"); axes[0].set_title("S_crash")\naxes[1].plot(steps, before.engage[:, :3], "o--"); axes[1].plot(steps, after.engage[:, :3], "o-"); axes[1].set_title("S_engage (left, right, finger)")\naxes[2].plot(steps, example.theta[:, 0], "o--", label="initial plan"); axes[2].plot(steps, result.plan.theta[:, 0], "o-", label="refined plan")\naxes[2].set_title("finger position p_x (m)")\nfor a in axes: a.set_xlabel("time step")\naxes[0].legend(); axes[2].legend(); fig.tight_layout()'
+        ),
+        new_code_cell(
+            'print("plan objective per outer iteration:", np.round(np.asarray(result.plan.history_objective), 4))\nprint("refined p_x(t):", np.round(np.asarray(result.plan.theta[:, 0]), 3))'
+        ),
+    ]
+
+
+REFINE_PLOT = """def plot_scores(steps, before, after, theta_before, theta_after, theta_label, after_label):
+    fig, axes = plt.subplots(1, 4, figsize=(15, 3))
+    masked_min = lambda v, m: np.where(np.asarray(m), np.asarray(v), np.inf).min(axis=1)
+    axes[0].plot(steps, before.crash, "o--", label="before"); axes[0].plot(steps, after.crash, "o-", label=after_label)
+    axes[0].set_title("S_crash")
+    axes[1].plot(steps, masked_min(before.engage, before.engage_mask), "o--"); axes[1].plot(steps, masked_min(after.engage, after.engage_mask), "o-")
+    axes[1].set_title("smallest S_engage (N)")
+    axes[2].plot(steps, masked_min(before.stick, before.stick_mask), "o--"); axes[2].plot(steps, masked_min(after.stick, after.stick_mask), "o-")
+    axes[2].set_title("smallest S_stick (N)")
+    axes[3].plot(steps, theta_before, "o--", label="initial plan"); axes[3].plot(steps, theta_after, "o-", label="refined plan")
+    axes[3].set_title(theta_label)
+    for a in axes: a.set_xlabel("time step")
+    axes[0].legend(fontsize=7); axes[3].legend(fontsize=7); fig.tight_layout()
+    return fig"""
+
+
+def refine_tilt() -> list:
+    return [
+        new_markdown_cell(
+            "# Refining a block-tilting trajectory (issue #6, example b)\n\n"
+            "A 75 mm, 0.5 kg block is tilted about its bottom corner from 0 to 45 degrees by a point finger on its top face "
+            "(the ICRA 2019 tilting task, seen from the side: planar, 5 coordinates, see `optimize/_trajectory_tilt.py`). "
+            "The plan's free parameter is where the finger touches the top face, `f(t)` (0 above the pivot, 1 at the far corner); "
+            "the actions choose the finger's velocity-controlled direction and its force (budget 10 N).\n\n"
+            "The per-step optima (the \"before\") come from the per-step pass of `refine_actions`, not from `optimize.solve`: "
+            "the solver's unbounded force barrier drives this system to near-jamming actions with 1e6-1e12 N contact forces. "
+            "Robustness to sticking enters through the force barrier, saturated at 10 N (`TrajectoryWeights.force_saturation`)."
+        ),
+        new_code_cell(
+            "import jax\n"
+            "jax.config.update(\"jax_enable_x64\", True)\n"
+            "import matplotlib\n"
+            "matplotlib.use(\"Agg\")\n"
+            "import matplotlib.pyplot as plt\n"
+            "import numpy as np\n"
+            "from optimize._trajectory_examples import EXAMPLES, refine_example\n\n"
+            "example = EXAMPLES[\"tilt\"](4)\n"
+            "result = refine_example(example, outer_steps=6, inner_steps=30)\n"
+            "print(f\"objective: per-step optima {float(result.before):.4f}, actions refined {float(result.actions.objective):.4f}, \"\n"
+            "      f\"plan refined {float(result.plan.objective):.4f}\")\n"
+            "assert float(result.plan.objective) >= float(result.before)\n"
+            "assert bool(np.all(result.plan.solution.steps.goal_included))"
+        ),
+        new_code_cell(REFINE_PLOT),
+        new_code_cell(
+            "steps = np.arange(example.theta.shape[0])\n"
+            "fig = plot_scores(steps, result.per_step.scores, result.plan.solution.steps.scores, example.theta[:, 0], "
+            "result.plan.theta[:, 0], \"finger position f\", \"after (plan + actions)\")\n"
+            "print(\"tilt (deg):\", np.round(np.degrees(np.asarray(example.context)), 1))\n"
+            "print(\"refined f(t):\", np.round(np.asarray(result.plan.theta[:, 0]), 3))\n"
+            "print(\"plan objective per outer iteration:\", np.round(np.asarray(result.plan.history_objective), 4))"
+        ),
+    ]
+
+
+def refine_mjx() -> list:
+    return [
+        new_markdown_cell(
+            "# Refining the actions of a trajectory from a MuJoCo scene (issue #6, example c)\n\n"
+            "`examples/planar_block.xml` (the paper's planar block in MuJoCo's x-z plane) along a `qpos` path: the block slides "
+            "right while the finger's contact point drifts over its top face. `jaxscore.mjx.contact_system_at` turns each "
+            "configuration into a contact system (MJX collision, `jax.vmap` over the path), `make_trajectory` stacks them with "
+            "the goal (block velocity `(1, 0, 0)`), and the actions are refined jointly. The plan (the `qpos` path) is not "
+            "refined here; see `optimize/_trajectory_mjx.py`."
+        ),
+        new_code_cell(
+            "import jax\n"
+            "jax.config.update(\"jax_enable_x64\", True)\n"
+            "import matplotlib\n"
+            "matplotlib.use(\"Agg\")\n"
+            "import matplotlib.pyplot as plt\n"
+            "import numpy as np\n"
+            "from optimize._trajectory_mjx import refine_mjx\n\n"
+            "result, qpos = refine_mjx(4, inner_steps=30)\n"
+            "print(\"qpos path (block_x, block_z, block_rot, finger_x, finger_z):\\n\", np.round(np.asarray(qpos), 3))\n"
+            "print(f\"objective: per-step optima {float(result.before):.4f}, actions refined {float(result.actions.objective):.4f}\")\n"
+            "assert float(result.actions.objective) >= float(result.before)\n"
+            "assert bool(np.all(result.actions.steps.goal_included))"
+        ),
+        new_code_cell(REFINE_PLOT),
+        new_code_cell(
+            "steps = np.arange(qpos.shape[0])\n"
+            "p_x = np.asarray(qpos[:, 3] - qpos[:, 0])\n"
+            "fig = plot_scores(steps, result.per_step.scores, result.actions.steps.scores, p_x, p_x, "
+            "\"finger p_x on the block (m, not refined)\", \"after (actions refined)\")\n"
+            "print(\"consecutive subspace distance (sum):\", float(result.actions.smoothness))"
+        ),
+    ]
+
+
 def main() -> None:
-    for name, cells in (("tour", tour()), ("lever", lever()), ("tilt", tilt())):
+    notebooks = (("tour", tour()), ("lever", lever()), ("tilt", tilt()))
+    notebooks += (("refine_block", refine_block()), ("refine_tilt", refine_tilt()), ("refine_mjx", refine_mjx()))
+    # Names on the command line regenerate only those (cell ids are random, so
+    # rewriting the others would change them for nothing).
+    wanted = set(sys.argv[1:]) or {name for name, _ in notebooks}
+    for name, cells in notebooks:
+        if name not in wanted:
+            continue
         notebook = new_notebook(cells=cells)
         notebook.metadata["kernelspec"] = {"name": "python3", "display_name": "Python 3", "language": "python"}
         nbformat.write(notebook, HERE / f"{name}.ipynb")

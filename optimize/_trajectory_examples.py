@@ -27,6 +27,7 @@ from .goal import ActionProblem
 from ._frames import params_from_action
 from .trajectory import TrajectoryWeights, exact_objective, refine_actions, solve_steps
 from ._trajectory_plan import Builder, plan_problems, refine_plan
+from ._trajectory_tilt import tilt_example
 
 
 class Example(NamedTuple):
@@ -46,6 +47,12 @@ class Example(NamedTuple):
     theta_label: str
     start_actions: Action
     """Stacked heuristic actions the per-step solves start from."""
+    warm_start: str = "solver"
+    """How the per-step optima (the "before") are found: ``"solver"``,
+    :func:`optimize.solve` per step; ``"polish"``, the per-step pass of
+    :func:`optimize.trajectory.refine_actions` alone (this objective, each step
+    independently; for examples where :func:`optimize.solve`'s unbounded force
+    barrier is exploited, see :mod:`optimize._trajectory_tilt`)."""
 
 
 BLOCK_GOAL = jnp.eye(3, 5)
@@ -103,7 +110,7 @@ def block_example(steps: int = 8, start: float = 0.0, dtype: Any = jnp.float64) 
     )
 
 
-EXAMPLES = {"block": block_example}
+EXAMPLES = {"block": block_example, "tilt": tilt_example}
 
 
 def example_problems(example: Example, theta: Array | None = None) -> ActionProblem:
@@ -112,9 +119,13 @@ def example_problems(example: Example, theta: Array | None = None) -> ActionProb
     return plan_problems(example.build, theta, example.context, example.n_av, example.force_limit)
 
 
-def per_step_optima(example: Example, problems: ActionProblem, max_steps: int = 100) -> Solution:
-    """Independent per-step optima from the example's heuristic actions (the warm start)."""
+def per_step_optima(example: Example, problems: ActionProblem, max_steps: Any = 100) -> Solution:
+    """Independent per-step optima from the example's heuristic actions (the warm
+    start), found as :attr:`Example.warm_start` says."""
     start = jax.vmap(params_from_action)(problems, example.start_actions)
+    if example.warm_start == "polish":
+        independent = example.weights._replace(smoothness=0.0, force_smoothness=0.0)
+        return refine_actions(problems, start, independent, max_steps=0, per_step_steps=max_steps).steps
     return solve_steps(problems, start, example.weights.step, make_solver(max_steps=max_steps))
 
 
@@ -131,11 +142,11 @@ class ExampleResult(NamedTuple):
     """:func:`optimize.trajectory.exact_objective` of the per-step optima (initial plan)."""
 
 
-@functools.partial(jax.jit, static_argnames=("build", "n_av", "outer_steps", "inner_steps", "per_step_steps"))
-def _refine(build, n_av, theta, context, lower, upper, force_limit, weights, start_actions, outer_steps, inner_steps, per_step_steps):
+@functools.partial(jax.jit, static_argnames=("build", "n_av", "outer_steps", "inner_steps", "per_step_steps", "warm_start"))
+def _refine(build, n_av, theta, context, lower, upper, force_limit, weights, start_actions, outer_steps, inner_steps, per_step_steps, warm_start):
     problems = plan_problems(build, theta, context, n_av, force_limit)
-    start = jax.vmap(params_from_action)(problems, start_actions)
-    per_step = solve_steps(problems, start, weights.step, make_solver(max_steps=per_step_steps))
+    example = Example("", build, theta, context, lower, upper, n_av, force_limit, weights, "", start_actions, warm_start)
+    per_step = per_step_optima(example, problems, per_step_steps)
     actions = refine_actions(problems, per_step.params, weights, max_steps=inner_steps)
     plan = refine_plan(
         build, theta, context, per_step.action, lower, upper, n_av, weights, force_limit,
@@ -150,5 +161,5 @@ def refine_example(example: Example, outer_steps: int = 15, inner_steps: int = 4
     return _refine(
         example.build, example.n_av, example.theta, example.context, example.lower, example.upper,
         jnp.asarray(example.force_limit, example.theta.dtype), example.weights, example.start_actions,
-        outer_steps=outer_steps, inner_steps=inner_steps, per_step_steps=per_step_steps,
+        outer_steps=outer_steps, inner_steps=inner_steps, per_step_steps=per_step_steps, warm_start=example.warm_start,
     )

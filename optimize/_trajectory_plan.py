@@ -267,3 +267,23 @@ def refine_plan(
         history_objective=values,
         history_ok=oks,
     )
+
+
+def refine_plan_batch(
+    build: Builder,
+    thetas: Float[Array, "B T k"],
+    context: Any,
+    init_actions: Action,
+    lower: Any,
+    upper: Any,
+    n_av: int,
+    weights: TrajectoryWeights = TrajectoryWeights(),
+    **options: Any,
+) -> PlanSolution:
+    """:func:`refine_plan` for ``B`` initial plans in one call (``jax.vmap``; issue #6
+    item 5). ``thetas`` ``(B, T, k)`` and ``init_actions`` (leaves ``(B, T, ...)``)
+    are batched, ``context`` and the bounds are shared; every result field gets a
+    leading ``B``. ``options`` are :func:`refine_plan`'s keyword arguments."""
+    return jax.vmap(lambda theta, actions: refine_plan(
+        build, theta, context, actions, lower, upper, n_av, weights, **options
+    ))(thetas, init_actions)

@@ -560,3 +560,23 @@ def refine_actions(
 def default_step_solver(max_steps: int = 100) -> Solver:
     """The per-step solver used for warm starts (``optimize._solve.make_solver``)."""
     return make_solver(max_steps=max_steps)
+
+
+def refine_actions_batch(
+    trajectories: ActionProblem,
+    init_params: ActionParams,
+    weights: TrajectoryWeights = TrajectoryWeights(),
+    max_steps: Any = 100,
+    per_step_steps: Any = None,
+    **options: Any,
+) -> TrajectorySolution:
+    """:func:`refine_actions` for ``B`` trajectories in one call (``jax.vmap``; issue
+    #6 item 5): ``trajectories`` and ``init_params`` have leaves ``(B, T, ...)``
+    (different plans, or one plan ``jax.tree.map``-broadcast with different starts,
+    e.g. seeds of :func:`optimize._frames.random_params`); every result field gets
+    a leading ``B``. ``options`` go to :func:`refine_actions` (static ones included).
+    """
+    per_step_steps = max_steps if per_step_steps is None else per_step_steps
+    return jax.vmap(lambda trajectory, params: refine_actions(
+        trajectory, params, weights, max_steps=max_steps, per_step_steps=per_step_steps, **options
+    ))(trajectories, init_params)

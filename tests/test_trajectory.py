@@ -23,11 +23,13 @@ from optimize.trajectory import (
     inner_optimum,
     make_trajectory,
     refine_actions,
+    refine_actions_batch,
     subspace_distance,
 )
 
 refine = jax.jit(refine_actions, static_argnames="polish")  # max_steps is traced: one compilation
 inner = jax.jit(inner_optimum)
+batch_refine = jax.jit(refine_actions_batch)
 STEPS = 60
 
 
@@ -128,6 +130,22 @@ def test_envelope_gradient_matches_finite_differences(result, problems, example)
         difference = (value(theta + step) - value(theta - step)) / (2 * h)
         assert abs(float(gradient[t, 0])) > 0.1  # a real slope, not two zeros agreeing
         assert difference == pytest.approx(float(gradient[t, 0]), rel=1e-3)
+
+
+def test_batch_refines_many_starts_in_one_call(result, problems, example):
+    start = result.per_step.params
+    # Two starts (seeds): the per-step optima and a random rotation nudge of them.
+    noise = 1e-2 * jax.random.normal(jax.random.key(1), start.skew.shape, start.skew.dtype)
+    starts = jax.tree.map(lambda a, b: jnp.stack([a, b]), start, start._replace(skew=start.skew + noise))
+    trajectories = jax.tree.map(lambda x: jnp.stack([x, x]), problems)
+    batch = batch_refine(trajectories, starts, example.weights, max_steps=STEPS, per_step_steps=STEPS)
+    assert batch.objective.shape == (2,)
+    assert not np.any(batch.frozen)
+    assert np.all(batch.objective >= batch.initial_objective)
+    assert np.all(batch.steps.goal_included)
+    # Element 0 is exactly the single call.
+    single = refine(problems, start, example.weights, max_steps=STEPS, per_step_steps=STEPS)
+    assert float(batch.objective[0]) == pytest.approx(float(single.objective), rel=1e-9)
 
 
 def test_problem_at_reproduces_reference_chart(problems, example):

@@ -71,7 +71,7 @@ def _timed(compiled, *args):  # noqa: ANN001, ANN202
     return out, time.perf_counter() - start
 
 
-def run_group(problems: list, restarts: int, seed: int) -> dict:
+def run_group(problems: list, restarts: int, seed: int, single: bool) -> dict:
     batch = batch_problems(problems, force_limit=FORCE_LIMIT, min_normal_force=MIN_NORMAL_FORCE)
     count = len(problems)
     keys = jax.random.split(jax.random.key(seed), count)
@@ -102,7 +102,10 @@ def run_group(problems: list, restarts: int, seed: int) -> dict:
         summary["compile_s"] = compile_s
         print(f"  {name}: compile {compile_s:.1f} s, run {run_s:.3f} s", file=sys.stderr, flush=True)
         result[name] = summary
-    # One problem alone, after compilation (ours: all restarts of one search).
+    if not single:
+        return result
+    # One problem alone, after compilation (ours: all restarts of one search). Only in
+    # the first group of a dimension: each batch shape is one more compilation.
     one = jax.tree.map(lambda x: x[:1], batch)
     compiled, _ = _compiled(ours, one, keys[:1])
     _timed(compiled, one, keys[:1])
@@ -142,9 +145,12 @@ def main(argv: list[str] | None = None) -> int:
         run_s = collections.Counter()
         compile_s = collections.Counter()
         singles = []
+        detail = []
         for (n_a, n_av), problems in sorted(groups.items()):
             print(f"d={d} n_a={n_a} n_av={n_av}: {len(problems)} problems", file=sys.stderr, flush=True)
-            result = run_group(problems, args.restarts, args.seed)
+            result = run_group(problems, args.restarts, args.seed, single=not singles)
+            detail.append({"n_a": n_a, "n_av": n_av, "count": len(problems), "load1_after": os.getloadavg()[0],
+                           **{f"{m}_{k}": result[m][k] for m in ("ours", "hs3", "ochs") for k in ("run_s", "compile_s")}})
             for method in ("ours", "hs3", "ochs"):
                 for key, value in result[method].items():
                     if key in ("run_s", "compile_s", "single_s"):
@@ -152,10 +158,11 @@ def main(argv: list[str] | None = None) -> int:
                     merged[(method, key)].append(np.asarray(value))
                 run_s[method] += result[method]["run_s"]
                 compile_s[method] += result[method]["compile_s"]
-            singles.append(result["ours"]["single_s"])
+            if "single_s" in result["ours"]:
+                singles.append(result["ours"]["single_s"])
         data = {k: np.concatenate(v) for k, v in merged.items()}
         count = len(data[("ours", "crash")])
-        stats: dict = {"count": count, "groups": len(groups)}
+        stats: dict = {"count": count, "groups": len(groups), "group_detail": detail}
         for method in ("ours", "hs3", "ochs"):
             stats[method] = {
                 "median_crash": float(np.nanmedian(data[(method, "crash")])),
@@ -177,6 +184,14 @@ def main(argv: list[str] | None = None) -> int:
             "ours_positive_count": int(ours_pos.sum()),
             "best_baseline_positive_count": int(max(data[("hs3", "positive")].sum(), data[("ochs", "positive")].sum())),
             "ours_ok_status_share": float(np.mean(data[("ours", "ok")])),
+            # Where OCHS's own action has every score positive, ours must keep S_crash.
+            "ochs_all_positive_count": int(data[("ochs", "positive")].sum()),
+            "crash_ge_ochs_minus_1e-3_share_where_ochs_all_positive": (
+                float(np.mean((crash_gap >= -1e-3)[data[("ochs", "positive")]])) if data[("ochs", "positive")].any() else None
+            ),
+            "crash_ge_ochs_minus_1e-3_share_where_ours_all_positive": (
+                float(np.mean((crash_gap >= -1e-3)[ours_pos])) if ours_pos.any() else None
+            ),
         }
         report["dims"][str(d)] = stats
         lines.append(f"d={d}: {count} problems in {len(groups)} shape groups")
@@ -189,15 +204,21 @@ def main(argv: list[str] | None = None) -> int:
             )
         lines.append(f"  ours single problem (after compile): {stats['ours']['single_problem_ms_median']:.1f} ms")
         lines.append("  targets: " + json.dumps(stats["targets"]))
-    text = "\n".join([report["machine"], f"jax {report['jax']} on {report['device']}", *lines])
-    print(text)
-    if args.out:
-        os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
-        with open(args.out + ".json", "w", encoding="utf-8") as handle:
-            json.dump(report, handle, indent=1)
-        with open(args.out + ".txt", "w", encoding="utf-8") as handle:
-            handle.write(text + "\n")
+        _write(args.out, report, lines)
     return 0
+
+
+def _write(out: str | None, report: dict, lines: list) -> None:
+    report["machine_end"] = f"load1={os.getloadavg()[0]:.1f} at {time.strftime('%Y-%m-%dT%H:%M:%SZ', time.gmtime())}"
+    text = "\n".join([report["machine"], report["machine_end"], f"jax {report['jax']} on {report['device']}", *lines])
+    print(text)
+    if out:
+        args_out = out  # OUT.json, OUT.txt
+        os.makedirs(os.path.dirname(args_out) or ".", exist_ok=True)
+        with open(args_out + ".json", "w", encoding="utf-8") as handle:
+            json.dump(report, handle, indent=1)
+        with open(args_out + ".txt", "w", encoding="utf-8") as handle:
+            handle.write(text + "\n")
 
 
 if __name__ == "__main__":

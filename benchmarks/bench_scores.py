@@ -9,6 +9,14 @@ machine described. Two workloads:
   (one rigid body and two point fingers: n = 12, l = 5, d = 3, n_av = 3), a pool
   of distinct systems tiled on the device up to the batch size.
 
+Entries: ``jit_vmap`` is ``jax.jit(jax.vmap(jaxscore.scores))`` (the exact path,
+one device); ``batch_scores`` is :func:`jaxscore._batch.batch_scores` (the fast
+path with exact fallback per chunk, all local devices); ``batch_scores_exact``
+the same with ``fast=False``. On a CPU, ``--host-devices 2`` splits the host into
+two XLA devices (``--xla_force_host_platform_device_count``, set before jax is
+imported) so ``batch_scores`` runs one shard per core: XLA runs the batched
+LAPACK calls of one device on one thread.
+
 Each timing is the median of several calls after a warm-up call, with
 ``jax.block_until_ready``. The numpy reference (``tests/reference.py``, one
 system at a time in Python) is timed in the same run on the same systems, so
@@ -43,6 +51,24 @@ from typing import Any
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
+
+
+def _host_devices_from_argv(argv: list[str]) -> int | None:
+    """``--host-devices N`` must act before jax is imported, so it is read here."""
+    for i, arg in enumerate(argv):
+        if arg == "--host-devices" and i + 1 < len(argv):
+            return int(argv[i + 1])
+        if arg.startswith("--host-devices="):
+            return int(arg.split("=", 1)[1])
+    return None
+
+
+_HOST_DEVICES = _host_devices_from_argv(sys.argv)
+if _HOST_DEVICES is not None:
+    os.environ["XLA_FLAGS"] = (
+        os.environ.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={_HOST_DEVICES}"
+    ).strip()
+
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests"))  # the numpy reference and random systems live there
 
@@ -55,7 +81,7 @@ import jax.numpy as jnp  # noqa: E402
 import jaxscore  # noqa: E402
 import random_systems  # noqa: E402
 import reference  # noqa: E402
-from jaxscore import _linalg, _nominal, _scores  # noqa: E402
+from jaxscore import _fast, _linalg, _nominal, _scores  # noqa: E402
 from jaxscore._batch import batch_scores  # noqa: E402
 
 SPATIAL_SHAPE = random_systems.Shape("physical", d=3, n_contacts=5, n_av=3, n_bodies=1, n_fingers=2)
@@ -148,13 +174,17 @@ def check_against_reference(kind: str, count: int) -> dict[str, float]:
     """Max |jaxscore - reference| (float64) on ``count`` systems: the benchmark scores what it claims."""
     pairs = numpy_pairs(kind, count)
     systems, actions = inputs(kind, count, jnp.float64)
-    got = jax.jit(jax.vmap(jaxscore.scores))(systems, actions)
+    exact = jax.jit(jax.vmap(jaxscore.scores))(systems, actions)
+    fast = batch_scores(systems, actions)
+    _, safe = jax.jit(jax.vmap(_fast.fast_scores))(systems, actions)
     worst: dict[str, float] = collections.defaultdict(float)
     for i, (system, action) in enumerate(pairs):
         want = reference.scores(system, action)
         for name in ("crash", "engage", "stick", "slide"):
-            diff = np.max(np.abs(np.asarray(getattr(got, name)[i]) - np.asarray(getattr(want, name))))
-            worst[name] = max(worst[name], float(diff))
+            for label, got in (("", exact), ("batch_scores ", fast)):
+                diff = np.max(np.abs(np.asarray(getattr(got, name)[i]) - np.asarray(getattr(want, name))))
+                worst[label + name] = max(worst[label + name], float(diff))
+    worst["fast-safe fraction"] = float(np.mean(np.asarray(safe)))
     return dict(worst)
 
 
@@ -202,6 +232,7 @@ def profile(kind: str, batch: int, dtype: Any, repeats: int, budget_s: float, li
         "nominal_forces": _nominal.nominal_forces,
         "crash_score": _scores.crash_score,
         "slide_score": _scores.slide_score,
+        "fast_scores (alone)": _fast.fast_scores,
     }
     out: dict[str, Any] = {"kind": kind, "batch": batch, "dtype": jnp.dtype(dtype).name, "parts": {}, "linalg": {}}
     for name, fn in parts.items():
@@ -273,6 +304,7 @@ def machine() -> dict[str, Any]:
         "backend": jax.default_backend(),
         "devices": [f"{d.platform}:{d.id} {d.device_kind}" for d in devices],
         "git_commit": _git_commit(),
+        "xla_flags": os.environ.get("XLA_FLAGS"),
         "load_average_start": os.getloadavg(),
         "date_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }
@@ -286,8 +318,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--kinds", nargs="+", default=["planar", "spatial"], choices=["planar", "spatial"])
     parser.add_argument("--dtypes", nargs="+", default=["float32", "float64"])
     parser.add_argument("--batches", nargs="+", type=int, default=[1_000, 10_000, 100_000])
-    parser.add_argument("--entries", nargs="+", choices=["jit_vmap", "batch_scores"], default=["jit_vmap"],
-                        help="jit(vmap(scores)) on one device, and/or jaxscore._batch.batch_scores (all devices, chunked)")
+    parser.add_argument("--entries", nargs="+", choices=["jit_vmap", "batch_scores", "batch_scores_exact"],
+                        default=["jit_vmap", "batch_scores"],
+                        help="jit(vmap(scores)) on one device; jaxscore._batch.batch_scores (fast path, all devices, "
+                             "chunked); batch_scores_exact (fast=False)")
+    parser.add_argument("--host-devices", type=int, default=None,
+                        help="CPU: split the host into this many XLA devices (read before jax is imported)")
     parser.add_argument("--chunk-size", type=int, default=None, help="batch_scores' chunk_size (per device)")
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--budget-s", type=float, default=20.0, help="stop repeating after this much timed time")
@@ -361,7 +397,8 @@ def run_one(kind: str, dtype: Any, batch: int, entry: str, args: Any, ref: dict[
             previous: tuple[int, float] | None) -> dict[str, Any]:
     """One throughput row; errors (out of memory) and projected overlong calls are recorded, not raised."""
     row: dict[str, Any] = {"kind": kind, "dtype": jnp.dtype(dtype).name, "batch": batch, "entry": entry,
-                           "chunk_size": args.chunk_size if entry == "batch_scores" else None}
+                           "chunk_size": args.chunk_size if entry.startswith("batch_scores") else None,
+                           "devices": 1 if entry == "jit_vmap" else len(jax.local_devices())}
     if previous is not None:
         projected = previous[1] * batch / previous[0]
         if projected > args.max_call_s:
@@ -373,7 +410,8 @@ def run_one(kind: str, dtype: Any, batch: int, entry: str, args: Any, ref: dict[
             fn = jax.jit(jax.vmap(jaxscore.scores))
             call = lambda: fn(systems, actions)  # noqa: E731
         else:
-            call = lambda: batch_scores(systems, actions, chunk_size=args.chunk_size)  # noqa: E731
+            fast = entry == "batch_scores"
+            call = lambda: batch_scores(systems, actions, chunk_size=args.chunk_size, fast=fast)  # noqa: E731
         timing = time_calls(call, args.repeats, args.budget_s)
         row.update(timing)
         row["systems_per_s"] = batch / timing["median_s"]
@@ -384,7 +422,7 @@ def run_one(kind: str, dtype: Any, batch: int, entry: str, args: Any, ref: dict[
 
 
 def _format_row(row: dict[str, Any]) -> str:
-    head = f"{row['kind']:8s} {row['dtype']:8s} {row['entry']:12s} batch {row['batch']:>9d}"
+    head = f"{row['kind']:8s} {row['dtype']:8s} {row['entry']:18s} batch {row['batch']:>9d}"
     if "error" in row:
         return f"{head}  ERROR {row['error']}"
     return (f"{head}  {row['systems_per_s']:>12.4g} systems/s  median {row['median_s'] * 1e3:9.2f} ms "
@@ -410,7 +448,7 @@ def _format_all(result: dict[str, Any]) -> str:
         "jaxscore batched scoring throughput (benchmarks/bench_scores.py)",
         f"date {m['date_utc']}; CPU {m['cpu_model']} ({m['cpus_usable']} usable of {m['cpu_count']} cores); "
         f"backend {m['backend']}; devices {m['devices']}; jax {m['jax']}; python {m['python']}; "
-        f"git {m.get('git_commit')}",
+        f"git {m.get('git_commit')}; XLA_FLAGS {m.get('xla_flags')}",
         f"load average start {m['load_average_start']}, end {m.get('load_average_end')} (shared machine: "
         "compare with the numpy loop of the same run)",
         f"complete: {result.get('complete')}; timings: median of >= 3 calls after a warm-up call, block_until_ready",

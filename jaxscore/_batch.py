@@ -10,6 +10,12 @@ mesh axis ``"batch"``, evaluated by ``jax.vmap`` on each device (inside
 
 Results equal those of ``jax.jit(jax.vmap(fn))`` on one device: each element is
 computed by the same per-instance program, whatever device and chunk it lands in.
+
+:func:`batch_scores` runs :func:`jaxscore._fast.chunk_scores` per chunk by
+default: a factorization-sharing fast path for well-conditioned systems, with
+the whole chunk recomputed by :func:`jaxscore.scores` when any of its systems is
+not (so a chunk's results depend on its neighbours only through which of two
+equal-to-rounding paths computed them).
 """
 
 from __future__ import annotations
@@ -24,12 +30,18 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+from ._fast import chunk_scores
 from ._nominal import nominal
 from ._scores import scores
 from ._types import Action, ContactSystem, Nominal, Scores
 
 BATCH_AXIS = "batch"
 """Name of the mesh axis the batch is sharded over."""
+
+FAST_CHUNK_SIZE = 256
+"""Default chunk of :func:`batch_scores`' fast path: the unit that falls back to the
+exact path together, and small enough to stay in cache (measured fastest among
+250, 1000 and all of 20000 planar systems on a 2-core CPU: benchmarks/results/scores_cpu_run5.txt)."""
 
 
 def default_mesh() -> Mesh:
@@ -111,10 +123,10 @@ def _unpad(tree: Any, size: int) -> Any:
 
 
 @functools.lru_cache(maxsize=128)
-def _compiled(fn: Callable[..., Any], mesh: Mesh, chunk_size: int | None) -> Callable[..., Any]:
-    """One jitted sharded program per ``(fn, mesh, chunk_size)``; jit caches per shape."""
+def _compiled(fn: Callable[..., Any], mesh: Mesh, chunk_size: int | None, batched: bool = False) -> Callable[..., Any]:
+    """One jitted sharded program per ``(fn, mesh, chunk_size, batched)``; jit caches per shape."""
     spec = PartitionSpec(BATCH_AXIS)
-    mapped = jax.vmap(fn)
+    mapped = fn if batched else jax.vmap(fn)
 
     def per_device(*local_args: Any) -> Any:
         if chunk_size is None:
@@ -154,6 +166,7 @@ def sharded_map(
     *batched_args: Any,
     mesh: Mesh | None = None,
     chunk_size: int | None = None,
+    batched: bool = False,
 ) -> Any:
     """``jax.vmap(fn)(*batched_args)``, sharded over a device mesh and chunked.
 
@@ -171,6 +184,8 @@ def sharded_map(
         (see docs/scaling.md). Capped at a device's share of the batch; the
         batch is padded to a multiple of ``devices * chunk_size``, so a chunk
         size that divides the share wastes nothing.
+      batched: ``fn`` already maps a leading batch axis (it is applied to each
+        chunk as is, not through ``jax.vmap``); its outputs must keep that axis.
 
     Returns:
       ``fn``'s output pytree with a leading axis ``B`` on every leaf, sharded
@@ -195,7 +210,7 @@ def sharded_map(
     devices = _check_mesh(mesh)
     size = batch_size(*batched_args)
     if size == 0:
-        shapes = jax.eval_shape(jax.vmap(fn), *batched_args)
+        shapes = jax.eval_shape(fn if batched else jax.vmap(fn), *batched_args)
         return jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
 
     if chunk_size is not None:
@@ -207,7 +222,7 @@ def sharded_map(
     placed = all(_is_placed(leaf, sharding) for leaf in jax.tree_util.tree_leaves(args))
     if padded != size or not placed:
         args = _placer(mesh)(args, padded)
-    out = _compiled(fn, mesh, chunk_size)(*args)
+    out = _compiled(fn, mesh, chunk_size, batched)(*args)
     return out if padded == size else _unpad(out, size)
 
 
@@ -230,14 +245,26 @@ def batch_scores(
     *,
     mesh: Mesh | None = None,
     chunk_size: int | None = None,
+    fast: bool = True,
 ) -> Scores:
     """:func:`jaxscore.scores` of a batch of systems and actions, sharded and chunked.
+
+    With ``fast`` (default) each chunk goes through :func:`jaxscore._fast.chunk_scores`:
+    one Gram-Schmidt factorization of ``Lambda^T`` and one of the force equalities
+    instead of four SVDs and an eigh per contact, several times faster on a CPU;
+    a chunk holding any system that is not well conditioned (redundant contacts,
+    rank-deficient ``N``, ``S_crash`` near 0, a slide quantity near a rank
+    threshold) is recomputed exactly by :func:`jaxscore.scores`. Results equal
+    ``jax.vmap(jaxscore.scores)`` to rounding (tests/test_fast_scores.py).
 
     Args:
       systems: a :class:`ContactSystem` whose leaves have one leading batch axis ``B``.
       actions: an :class:`Action` with the same leading axis.
       mesh: device mesh with an axis ``"batch"``; default all local devices.
-      chunk_size: systems per device evaluated at once (memory bound); default all.
+      chunk_size: systems per device evaluated at once (memory bound; with
+        ``fast``, also the unit that falls back together); default
+        :data:`FAST_CHUNK_SIZE` with ``fast``, else all.
+      fast: use the fast path with exact fallback; False: ``jax.vmap(jaxscore.scores)`` per chunk.
 
     Returns:
       :class:`Scores` with leading axis ``B``.
@@ -251,7 +278,10 @@ def batch_scores(
       (7,)
     """
     _check_batched(systems, actions)
-    return sharded_map(scores, systems, actions, mesh=mesh, chunk_size=chunk_size)
+    if not fast:
+        return sharded_map(scores, systems, actions, mesh=mesh, chunk_size=chunk_size)
+    chunk_size = FAST_CHUNK_SIZE if chunk_size is None else chunk_size
+    return sharded_map(chunk_scores, systems, actions, mesh=mesh, chunk_size=chunk_size, batched=True)
 
 
 def batch_nominal(

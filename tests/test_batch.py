@@ -19,12 +19,12 @@ _reference_scores = jax.jit(jax.vmap(jaxscore.scores))
 _reference_nominal = jax.jit(jax.vmap(jaxscore.nominal))
 
 
-def assert_trees_equal(got, want, atol):
+def assert_trees_equal(got, want, atol, rtol=0.0):
     assert jax.tree_util.tree_structure(got) == jax.tree_util.tree_structure(want)
     for g, w in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(want), strict=True):
         assert g.shape == w.shape and g.dtype == w.dtype
         assert np.all(np.isfinite(np.asarray(g, float)))
-        np.testing.assert_allclose(np.asarray(g, float), np.asarray(w, float), rtol=0, atol=atol)
+        np.testing.assert_allclose(np.asarray(g, float), np.asarray(w, float), rtol=rtol, atol=atol)
 
 
 @pytest.fixture(scope="module")
@@ -35,9 +35,13 @@ def batch13():
 @pytest.mark.parametrize("chunk_size", [None, 1, 4])
 def test_batch_scores_equal_vmap(batch13, chunk_size):
     systems, actions = batch13
+    # The default fast path is another algorithm: equal to rounding, relative to the value.
     got = batch_scores(systems, actions, chunk_size=chunk_size)
     assert isinstance(got, jaxscore.Scores)
-    assert_trees_equal(got, _reference_scores(systems, actions), atol=1e-12)
+    assert_trees_equal(got, _reference_scores(systems, actions), atol=1e-12, rtol=1e-12)
+    # The exact path per chunk is the same per-element program as jit(vmap(scores)).
+    exact = batch_scores(systems, actions, chunk_size=chunk_size, fast=False)
+    assert_trees_equal(exact, _reference_scores(systems, actions), atol=1e-12)
 
 
 def test_batch_nominal_equal_vmap(batch13):
@@ -51,7 +55,7 @@ def test_batch_scores_float32():
     systems, actions = planar_batch(9, seed=2, dtype=jnp.float32)
     got = batch_scores(systems, actions, chunk_size=4)
     assert got.crash.dtype == jnp.float32
-    assert_trees_equal(got, _reference_scores(systems, actions), atol=1e-5)
+    assert_trees_equal(got, _reference_scores(systems, actions), atol=1e-5, rtol=1e-5)
 
 
 @pytest.mark.parametrize("size", [6])
@@ -59,7 +63,7 @@ def test_uneven_batch_is_padded_not_dropped(size):
     systems, actions = planar_batch(size, seed=3)
     got = batch_scores(systems, actions, chunk_size=4)  # pads to 8
     assert got.crash.shape == (size,) and got.engage.shape == (size, 3)
-    assert_trees_equal(got, _reference_scores(systems, actions), atol=1e-12)
+    assert_trees_equal(got, _reference_scores(systems, actions), atol=1e-12, rtol=1e-12)
 
 
 def test_sharded_map_pytrees_and_several_args():

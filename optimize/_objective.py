@@ -67,6 +67,11 @@ class Weights(NamedTuple):
     """``kappa``, the log-barrier weight."""
     temperature: float = 1e-3
     """``t`` of the crash surrogate (gap at most about ``t log n_av`` in ``S_crash^2``)."""
+    force_margin: float = float("inf")
+    """``c`` (force units), the margin the barrier aims at for the force arguments
+    (``S_engage - n_min``, ``S_stick``): each enters as ``-log(s) + s / c``, lowest at
+    ``s = c``. ``-log(s)`` alone (``c = inf``, the default) keeps rewarding larger
+    forces, so the optimizer drives the force command to its budget."""
 
 
 class ScoreTerms(NamedTuple):
@@ -135,11 +140,21 @@ def feasible(terms: ScoreTerms) -> Array:
     return jnp.all(jnp.where(terms.barrier_mask, terms.barrier_args > 0, True))
 
 
-def log_barrier(terms: ScoreTerms) -> Float[Array, ""]:
-    """``sum_k -log(s_k)`` over applicable positive arguments (0 elsewhere; NaN-free)."""
+def log_barrier(terms: ScoreTerms, force_margin: float | Array = float("inf")) -> Float[Array, ""]:
+    """``sum_k -log(s_k)`` over applicable positive arguments (0 elsewhere; NaN-free).
+
+    With a finite ``force_margin`` ``c`` the force arguments add ``s / c`` (see
+    :attr:`Weights.force_margin`).
+    """
     positive = jnp.logical_and(terms.barrier_mask, terms.barrier_args > 0)
     safe = jnp.where(positive, terms.barrier_args, 1.0)
-    return jnp.sum(jnp.where(positive, -jnp.log(safe), 0.0))
+    n_l = terms.engage.shape[0]
+    index = jnp.arange(safe.shape[0])
+    is_force = (index >= 1) & (index < 1 + 2 * n_l)  # [crash, engage - n_min (l), stick (l), slide (l)]
+    c = jnp.asarray(force_margin, safe.dtype)
+    finite = jnp.isfinite(c)
+    linear = jnp.where(is_force & finite, safe / jnp.where(finite, c, 1.0), 0.0)
+    return jnp.sum(jnp.where(positive, -jnp.log(safe) + linear, 0.0))
 
 
 def weighted_scores(terms: ScoreTerms, weights: Weights) -> Float[Array, ""]:
@@ -154,7 +169,7 @@ def weighted_scores(terms: ScoreTerms, weights: Weights) -> Float[Array, ""]:
 
 def objective_from_terms(terms: ScoreTerms, weights: Weights) -> Float[Array, ""]:
     """``J`` (to maximize); meaningful where :func:`feasible`."""
-    return weighted_scores(terms, weights) - weights.barrier * log_barrier(terms)
+    return weighted_scores(terms, weights) - weights.barrier * log_barrier(terms, weights.force_margin)
 
 
 def feasibility_penalty(terms: ScoreTerms) -> Float[Array, ""]:

@@ -186,3 +186,19 @@ def test_search_batch_sharded_over_a_mesh_equals_the_plain_batch():
     np.testing.assert_allclose(sharded.objective, plain.objective, rtol=1e-9)
     np.testing.assert_allclose(sharded.action.C, plain.action.C, atol=1e-5)
     np.testing.assert_allclose(sharded.scores.crash, plain.scores.crash, atol=1e-8)
+
+
+def test_force_margin_keeps_the_force_command_inside_the_budget():
+    """Weights.force_margin: force arguments enter the barrier as -log(s) + s/c, so the
+    optimum stops pushing the command to its budget (the default sends it there)."""
+    problem = block_problem()
+    starts = jax.vmap(lambda a: alpha_params(problem, a, 0.0))(jnp.asarray(START_ALPHAS[:2]))
+    weights = WEIGHTS._replace(barrier=1e-3, force_margin=2.0)
+    solutions = solve_restarts(problem, starts, weights)
+    assert np.all(np.isin(np.asarray(solutions.status), [RESULTS.successful, RESULTS.max_steps_reached]))
+    b_D = np.abs(np.asarray(solutions.action.b_D))
+    assert np.all(b_D < 0.5 * 50.0), b_D  # well inside the 50 N budget
+    engage = np.asarray(solutions.scores.engage)
+    assert np.all(engage > 1.0)  # min_normal_force still met
+    gradient = jax.grad(objective)(solutions.params._replace(**{k: v[0] for k, v in solutions.params._asdict().items()}), problem, weights)
+    assert all(np.all(np.isfinite(np.asarray(x))) for x in jax.tree.leaves(gradient))

@@ -125,7 +125,7 @@ def per_step_optima(example: Example, problems: ActionProblem, max_steps: Any = 
     start = jax.vmap(params_from_action)(problems, example.start_actions)
     if example.warm_start == "polish":
         independent = example.weights._replace(smoothness=0.0, force_smoothness=0.0)
-        return refine_actions(problems, start, independent, max_steps=0, per_step_steps=max_steps).steps
+        return refine_actions(problems, start, independent, per_step_steps=max_steps, joint=False).steps
     return solve_steps(problems, start, example.weights.step, make_solver(max_steps=max_steps))
 
 

@@ -481,6 +481,7 @@ def refine_actions(
     memory_size: int = 10,
     per_step_steps: Any = None,
     polish: bool = True,
+    joint: bool = True,
 ) -> TrajectorySolution:
     """Maximize ``J_traj`` over all steps at once (jittable, vmappable; ``max_steps``
     may be traced, so changing it does not recompile).
@@ -502,6 +503,8 @@ def refine_actions(
         the joint loop can only confirm it.
       polish: static switch for that pass (False: not even compiled; for warm starts
         that already optimize this objective, as in :func:`refine_plan`'s iterations).
+      joint: static switch for the joint loop (False: only the per-step pass, the
+        independent per-step optima; ``iterations`` is then the pass's largest count).
 
     Returns:
       A :class:`TrajectorySolution`; its ``objective >= initial_objective``.
@@ -517,17 +520,35 @@ def refine_actions(
     """
     per_step_steps = max_steps if per_step_steps is None else per_step_steps
 
-    def alone(problem: ActionProblem, params: ActionParams) -> ActionParams:
+    def alone(problem: ActionProblem, params: ActionParams) -> tuple[ActionParams, Array, Array]:
         one = lambda tree: jax.tree.map(lambda x: x[None], tree)  # noqa: E731
         state, _, _ = _refine_loop(one(problem), one(params), weights, per_step_steps, rtol, patience, memory_size)
-        return jax.tree.map(lambda x: x[0], state.params)
+        return jax.tree.map(lambda x: x[0], state.params), state.step, state.stall >= patience
 
-    polished = jax.vmap(alone)(trajectory, init_params) if polish else init_params
+    if polish:
+        polished, pass_steps, pass_converged = jax.vmap(alone)(trajectory, init_params)
+    else:
+        polished = init_params
     start = evaluate_steps(init_params, trajectory, weights)
     include = start.feasible
     frozen = ~include
     # A step infeasible at the start stays frozen (the per-step pass cannot move it).
-    state, _, value = _refine_loop(trajectory, polished, weights, max_steps, rtol, patience, memory_size)
+    if joint:
+        state, _, _ = _refine_loop(trajectory, polished, weights, max_steps, rtol, patience, memory_size)
+    else:  # the per-step pass alone (static: the joint loop is not even compiled)
+        evaluation = evaluate_steps(polished, trajectory, weights)
+        ok = jnp.all(jnp.where(include, evaluation.feasible, True))
+        total = _total(evaluation.value, evaluation.action, include, weights)
+        converged = jnp.all(pass_converged) if polish else jnp.ones((), bool)
+        state = RefineState(
+            params=polished,
+            opt_state=None,
+            step=jnp.max(pass_steps).astype(jnp.int32) if polish else jnp.zeros((), jnp.int32),
+            value=jnp.where(ok, -total, _REJECTED_LOSS),
+            scale=jnp.ones((), total.dtype),
+            stall=jnp.where(converged, patience, 0).astype(jnp.int32),
+            done=jnp.ones((), bool),
+        )
     value = evaluate_steps(init_params, trajectory, weights)
     value = -_total(value.value, value.action, include, weights)
 

@@ -42,14 +42,21 @@ def _check(args: argparse.Namespace) -> None:
         raise ValueError(f"--out: {args.out!r} exists and is not a folder")
 
 
-def _step_scores(steps: Any) -> dict[str, list[float]]:
+def _step_scores(steps: Any) -> dict[str, list[float | None]]:
+    """Crash and the smallest applicable engage / stick / slide score per step
+    (``None`` where no contact has that mode: JSON has no infinity)."""
     s = steps.scores
-    masked_min = lambda values, mask: np.where(np.asarray(mask), np.asarray(values), np.inf).min(axis=1)  # noqa: E731
+
+    def masked_min(values: Any, mask: Any) -> list[float | None]:
+        mask = np.asarray(mask)
+        smallest = np.where(mask, np.asarray(values), np.inf).min(axis=1)
+        return [float(v) if m else None for v, m in zip(smallest, mask.any(axis=1))]
+
     return {
         "crash": np.asarray(s.crash).tolist(),
-        "min_engage": masked_min(s.engage, s.engage_mask).tolist(),
-        "min_stick": masked_min(s.stick, s.stick_mask).tolist(),
-        "min_slide": masked_min(s.slide, s.slide_mask).tolist(),
+        "min_engage": masked_min(s.engage, s.engage_mask),
+        "min_stick": masked_min(s.stick, s.stick_mask),
+        "min_slide": masked_min(s.slide, s.slide_mask),
     }
 
 
@@ -62,9 +69,11 @@ def _figures(folder: str, before: dict, after: dict, theta_before: np.ndarray, t
     steps = np.arange(len(before["crash"]))
     fig, axes = plt.subplots(1, 4, figsize=(14, 3.2))
     for axis, key in zip(axes, ("crash", "min_engage", "min_stick", "min_slide")):
-        axis.plot(steps, before[key], "o--", label="before (per-step optima)")
-        axis.plot(steps, after[key], "o-", label=after_label)
-        axis.set_title(key.replace("_", " "))
+        as_float = lambda values: np.array([np.nan if v is None else v for v in values], float)  # noqa: E731
+        axis.plot(steps, as_float(before[key]), "o--", label="before (per-step optima)")
+        axis.plot(steps, as_float(after[key]), "o-", label=after_label)
+        empty = all(v is None for v in before[key] + after[key])
+        axis.set_title(key.replace("_", " ") + (" (no such contact)" if empty else ""))
         axis.set_xlabel("time step")
     axes[0].legend(fontsize=7)
     fig.tight_layout()

@@ -176,6 +176,7 @@ def main(argv: list[str] | None = None) -> int:
         stats["ours"]["single_problem_ms_median"] = 1e3 * float(np.median(singles))
         guards = data[("hs3", "guards_met")] | data[("ochs", "guards_met")]
         ours_pos = data[("ours", "positive")]
+        baseline_pos = data[("hs3", "positive")] | data[("ochs", "positive")]
         crash_gap = data[("ours", "crash")] - data[("ochs", "crash")]
         stats["targets"] = {
             "crash_ge_ochs_minus_1e-3_share": float(np.mean(crash_gap >= -1e-3)),
@@ -184,6 +185,10 @@ def main(argv: list[str] | None = None) -> int:
             "ours_positive_count": int(ours_pos.sum()),
             "best_baseline_positive_count": int(max(data[("hs3", "positive")].sum(), data[("ochs", "positive")].sum())),
             "ours_ok_status_share": float(np.mean(data[("ours", "ok")])),
+            "baseline_all_positive_count": int(baseline_pos.sum()),
+            "ours_positive_where_a_baseline_all_positive_share": (
+                float(np.mean(ours_pos[baseline_pos])) if baseline_pos.any() else None
+            ),
             # Where OCHS's own action has every score positive, ours must keep S_crash.
             "ochs_all_positive_count": int(data[("ochs", "positive")].sum()),
             "crash_ge_ochs_minus_1e-3_share_where_ochs_all_positive": (
@@ -194,6 +199,9 @@ def main(argv: list[str] | None = None) -> int:
             ),
         }
         report["dims"][str(d)] = stats
+        if args.out:  # per-problem values, in the order of the sorted shape groups
+            np.savez_compressed(args.out + f"_d{d}_per_problem.npz",
+                                **{f"{m}_{k}": v for (m, k), v in data.items() if np.asarray(v).dtype != object})
         lines.append(f"d={d}: {count} problems in {len(groups)} shape groups")
         for method in ("ours", "hs3", "ochs"):
             s = stats[method]

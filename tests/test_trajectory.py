@@ -174,8 +174,9 @@ def test_steps_with_different_contact_counts_are_padded():
     # The padded step evaluates exactly like the unpadded one.
     alone = make_trajectory([three], [G], [b_G], force_limit=50.0)
     step = lambda traj, t: jax.tree.map(lambda x: x[t], traj)  # noqa: E731
-    padded_eval = evaluate_step(params_from_action(step(trajectory, 0), action), step(trajectory, 0), jaxscore_weights())
-    plain_eval = evaluate_step(params_from_action(step(alone, 0), action), step(alone, 0), jaxscore_weights())
+    evaluate = jax.jit(lambda traj: evaluate_step(params_from_action(step(traj, 0), action), step(traj, 0), jaxscore_weights()))
+    padded_eval = evaluate(trajectory)
+    plain_eval = evaluate(alone)
     assert float(padded_eval.value) == pytest.approx(float(plain_eval.value), rel=1e-10)
     assert bool(padded_eval.feasible) == bool(plain_eval.feasible)
 

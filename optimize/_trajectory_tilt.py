@@ -131,7 +131,7 @@ def tilt_example(steps: int = 4, dtype: Any = jnp.float64):
         # No linear force weight: the robustness to sticking enters through the
         # (saturated, c = 10 N) barrier only, so unbounded forces are never rewarded.
         weights=TrajectoryWeights(step=Weights(crash=1.0, barrier=0.05), smoothness=1.0, force_saturation=10.0),
-        theta_label="finger position on the top face f (fraction of the side)",
+        theta_label="finger f on the top face (0 = pivot)",
         start_actions=jax.vmap(tilt_heuristic)(phi, theta[:, 0]),
         # optimize.solve's per-step optima drive S_crash to ~1e-8 with 1e6-1e12 N
         # contact forces (its -log barrier on forces is unbounded): start from the

@@ -40,8 +40,9 @@ BATCH_AXIS = "batch"
 
 FAST_CHUNK_SIZE = 256
 """Default chunk of :func:`batch_scores`' fast path: the unit that falls back to the
-exact path together, and small enough to stay in cache (measured fastest among
-250, 1000 and all of 20000 planar systems on a 2-core CPU: benchmarks/results/scores_cpu_run5.txt)."""
+exact path together, and small enough to stay in cache (of chunks of 250, 1000
+and all of 20 000 planar systems, 250 ran fastest on the 2-core CPU: see
+docs/scaling.md, "The fast path of batch_scores")."""
 
 
 def default_mesh() -> Mesh:

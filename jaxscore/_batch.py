@@ -246,11 +246,11 @@ def batch_scores(
     *,
     mesh: Mesh | None = None,
     chunk_size: int | None = None,
-    fast: bool = True,
+    fast: bool | None = None,
 ) -> Scores:
     """:func:`jaxscore.scores` of a batch of systems and actions, sharded and chunked.
 
-    With ``fast`` (default) each chunk goes through :func:`jaxscore._fast.chunk_scores`:
+    With ``fast`` each chunk goes through :func:`jaxscore._fast.chunk_scores`:
     one Gram-Schmidt factorization of ``Lambda^T`` and one of the force equalities
     instead of four SVDs and an eigh per contact, several times faster on a CPU;
     a chunk holding any system that is not well conditioned (redundant contacts,
@@ -265,7 +265,12 @@ def batch_scores(
       chunk_size: systems per device evaluated at once (memory bound; with
         ``fast``, also the unit that falls back together); default
         :data:`FAST_CHUNK_SIZE` with ``fast``, else all.
-      fast: use the fast path with exact fallback; False: ``jax.vmap(jaxscore.scores)`` per chunk.
+      fast: use the fast path with exact fallback; False: ``jax.vmap(jaxscore.scores)``
+        per chunk; None (default): fast for planar systems (``d = 2``), exact for
+        spatial ones. Measured (benchmarks/results/scores_cpu_run5.txt): planar
+        float32 1.3-1.4e5 systems/s fast against 1.3-1.8e4/s exact; random spatial
+        systems (n = 12, l = 5) were fast-safe only 43 % of the time, so most chunks
+        fell back and paid for both paths (2.9e3/s fast against 5.3e3/s exact).
 
     Returns:
       :class:`Scores` with leading axis ``B``.
@@ -279,6 +284,8 @@ def batch_scores(
       (7,)
     """
     _check_batched(systems, actions)
+    if fast is None:
+        fast = systems.jacobian.shape[-2] == 2  # d: planar contacts
     if not fast:
         return sharded_map(scores, systems, actions, mesh=mesh, chunk_size=chunk_size)
     chunk_size = FAST_CHUNK_SIZE if chunk_size is None else chunk_size

@@ -48,7 +48,6 @@ lowers :func:`exact_objective`.
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Sequence
 from typing import Any, NamedTuple
 

@@ -9,7 +9,9 @@ Single-instance functions; batch with ``jax.vmap`` (or :func:`search_batch`).
 * :func:`solve` ``(problem, init_params, ...)`` -> :class:`Solution` (status in
   :class:`RESULTS`), the optax-style :func:`make_solver`;
 * :func:`search` / :func:`search_batch`: restarts x systems, best per system;
-* baselines :func:`hs` and :func:`ochs`; force QP :func:`optimize.force.force_command`.
+* baselines :func:`hs` and :func:`ochs`; force QP :func:`optimize.force.force_command`;
+* trajectories (issue #6): :func:`make_trajectory`, :func:`refine_actions`,
+  :func:`refine_plan` and their ``_batch`` forms (docs/trajectory.md).
 """
 
 from ._frames import ActionParams as ActionParams
@@ -32,3 +34,10 @@ from .goal import goal_inclusion as goal_inclusion
 from .goal import make_problem as make_problem
 from .search import search as search
 from .search import search_batch as search_batch
+from . import trajectory as trajectory
+from ._trajectory_plan import refine_plan as refine_plan
+from ._trajectory_plan import refine_plan_batch as refine_plan_batch
+from .trajectory import TrajectoryWeights as TrajectoryWeights
+from .trajectory import make_trajectory as make_trajectory
+from .trajectory import refine_actions as refine_actions
+from .trajectory import refine_actions_batch as refine_actions_batch

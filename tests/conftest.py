@@ -5,3 +5,18 @@ import jax
 jax.config.update("jax_enable_x64", True)
 jax.config.update("jax_numpy_dtype_promotion", "strict")
 jax.config.update("jax_numpy_rank_promotion", "raise")
+
+import pytest
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _release_compiled_programs():
+    """Drop JAX's compiled programs after each test module.
+
+    One pytest process compiles thousands of XLA programs over the suite; kept
+    alive, their code mappings grew until a late compile aborted the process
+    ("Fatal Python error: Aborted" in backend_compile, at ~12 minutes into a full
+    run; every module passes alone). Programs are rarely shared between modules.
+    """
+    yield
+    jax.clear_caches()

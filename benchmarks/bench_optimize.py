@@ -220,12 +220,11 @@ def _write(out: str | None, report: dict, lines: list) -> None:
     report["machine_end"] = f"load1={os.getloadavg()[0]:.1f} at {time.strftime('%Y-%m-%dT%H:%M:%SZ', time.gmtime())}"
     text = "\n".join([report["machine"], report["machine_end"], f"jax {report['jax']} on {report['device']}", *lines])
     print(text)
-    if out:
-        args_out = out  # OUT.json, OUT.txt
-        os.makedirs(os.path.dirname(args_out) or ".", exist_ok=True)
-        with open(args_out + ".json", "w", encoding="utf-8") as handle:
+    if out:  # OUT.json and OUT.txt
+        os.makedirs(os.path.dirname(out) or ".", exist_ok=True)
+        with open(out + ".json", "w", encoding="utf-8") as handle:
             json.dump(report, handle, indent=1)
-        with open(args_out + ".txt", "w", encoding="utf-8") as handle:
+        with open(out + ".txt", "w", encoding="utf-8") as handle:
             handle.write(text + "\n")
 
 

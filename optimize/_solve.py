@@ -139,9 +139,13 @@ class Solution(NamedTuple):
     converged: Bool[Array, ""]
 
 
+def _barrier_loss(terms: ScoreTerms, weights: Weights) -> Array:
+    """``-J`` where feasible, the finite rejection sentinel elsewhere."""
+    return jnp.where(feasible(terms), -objective_from_terms(terms, weights), _REJECTED_LOSS)
+
+
 def _phase_loss(terms: ScoreTerms, weights: Weights, phase: Array) -> Array:
-    barrier = jnp.where(feasible(terms), -objective_from_terms(terms, weights), _REJECTED_LOSS)
-    return jnp.where(phase == 1, barrier, feasibility_penalty(terms))
+    return jnp.where(phase == 1, _barrier_loss(terms, weights), feasibility_penalty(terms))
 
 
 def _velocity_ok(terms: ScoreTerms) -> Array:
@@ -213,17 +217,16 @@ def make_solver(
 
     def evaluate(params: ActionParams, problem: ActionProblem, weights: Weights, phase: Array) -> tuple[Array, Any]:
         terms = terms_at(params, problem, weights)
-        is_feasible = feasible(terms)
-        barrier_loss = jnp.where(is_feasible, -objective_from_terms(terms, weights), _REJECTED_LOSS)
-        value = jnp.where(phase == 1, barrier_loss, feasibility_penalty(terms))
-        return value, (is_feasible, _velocity_ok(terms), barrier_loss)
+        # barrier_loss is returned too: the value the barrier phase starts from on entry.
+        value = _phase_loss(terms, weights, phase)
+        return value, (feasible(terms), _velocity_ok(terms), _barrier_loss(terms, weights))
 
     value_and_grad = jax.value_and_grad(evaluate, has_aux=True)
 
     def init(params: ActionParams, problem: ActionProblem, weights: Weights) -> SolveState:
         zero = jnp.zeros((), jnp.int32)
-        (_, (is_feasible, _, _)), _ = value_and_grad(params, problem, weights, zero)
-        phase = is_feasible.astype(jnp.int32)
+        # The phase needs only the forward scores; the one gradient is then the phase's.
+        phase = feasible(terms_at(params, problem, weights)).astype(jnp.int32)
         (value, (_, velocity_ok, _)), grad = value_and_grad(params, problem, weights, phase)
         with _optax_promotion():
             opt_state = _strong(optimizer.init(params))

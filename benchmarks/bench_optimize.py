@@ -15,6 +15,10 @@ over each batch, and one problem alone (after compilation).
 Usage::
 
     .venv/bin/python benchmarks/bench_optimize.py --count 1000 --out benchmarks/results/optimize
+
+Shape groups can run in separate processes (``--only-groups 0,3 --out PREFIX`` writes
+``PREFIX_d{d}_g{index}.npz`` per group) and be summarized together afterwards
+(``--merge --out PREFIX``); the problems are the same, drawn from ``--seed``.
 """
 
 from __future__ import annotations
@@ -36,7 +40,7 @@ import numpy as np  # noqa: E402
 
 import jaxscore  # noqa: E402
 from optimize._objective import Weights  # noqa: E402
-from optimize._solve import RESULTS, default_solver  # noqa: E402
+from optimize._solve import RESULTS, default_solver, make_solver  # noqa: E402
 from optimize.baselines import hs, ochs  # noqa: E402
 from optimize.random_problems import batch_problems, random_problem  # noqa: E402
 from optimize.search import search  # noqa: E402
@@ -71,14 +75,21 @@ def _timed(compiled, *args):  # noqa: ANN001, ANN202
     return out, time.perf_counter() - start
 
 
-def run_group(problems: list, restarts: int, seed: int, single: bool) -> dict:
+def solver_from_args(args: argparse.Namespace):  # noqa: ANN201
+    if args.solver == "default":
+        return default_solver()
+    return make_solver("adam", max_steps=args.adam_steps, learning_rate=args.adam_lr)
+
+
+def run_group(problems: list, args: argparse.Namespace, single: bool) -> dict:
     batch = batch_problems(problems, force_limit=FORCE_LIMIT, min_normal_force=MIN_NORMAL_FORCE)
     count = len(problems)
-    keys = jax.random.split(jax.random.key(seed), count)
-    solver = default_solver()
+    keys = jax.random.split(jax.random.key(args.seed), count)
+    solver = solver_from_args(args)
+    restarts, rank = args.restarts, args.infeasible_rank
 
     def ours(p, k):  # noqa: ANN001, ANN202
-        best = jax.vmap(lambda q, kk: search(q, kk, restarts, WEIGHTS, solver))(p, k)
+        best = jax.vmap(lambda q, kk: search(q, kk, restarts, WEIGHTS, solver, infeasible_rank=rank))(p, k)
         return best.scores, best.status, best.goal_included
 
     def hs3(p, k):  # noqa: ANN001, ANN202
@@ -114,6 +125,31 @@ def run_group(problems: list, restarts: int, seed: int, single: bool) -> dict:
     return result
 
 
+def _draw_groups(rng: np.random.Generator, d: int, count: int, fingers: list[int]) -> list:
+    groups: dict = collections.defaultdict(list)
+    for _ in range(count):
+        p = random_problem(rng, d, int(rng.choice(fingers)))
+        groups[(p.n_actuated, p.n_av)].append(p)
+    return sorted(groups.items())
+
+
+def _save_group(path: str, key: tuple, result: dict) -> None:
+    os.makedirs(os.path.dirname(path) or ".", exist_ok=True)
+    flat = {f"{m}__{k}": np.asarray(v) for m in ("ours", "hs3", "ochs") for k, v in result[m].items()}
+    np.savez_compressed(path, n_a=key[0], n_av=key[1], count=result["count"], load1_after=os.getloadavg()[0], **flat)
+
+
+def _load_group(path: str) -> tuple[tuple, dict]:
+    data = np.load(path)
+    result: dict = {"count": int(data["count"]), "load1_after": float(data["load1_after"])}
+    for name in data.files:
+        if "__" in name:
+            method, key = name.split("__")
+            value = data[name]
+            result.setdefault(method, {})[key] = float(value) if value.ndim == 0 else value
+    return (int(data["n_a"]), int(data["n_av"])), result
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--count", type=int, default=1000, help="problems per dimension")
@@ -121,8 +157,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--fingers", default="1,2,3", help="finger counts drawn from (uniformly)")
     parser.add_argument("--restarts", type=int, default=4)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--solver", choices=("default", "adam"), default="default")
+    parser.add_argument("--adam-steps", type=int, default=100)
+    parser.add_argument("--adam-lr", type=float, default=0.1)
+    parser.add_argument("--infeasible-rank", choices=("weighted", "fewest_negative"), default="weighted")
+    parser.add_argument("--only-groups", default=None, help="comma-separated group indices: run these, save each")
+    parser.add_argument("--merge", action="store_true", help="summarize the saved groups of --out")
     parser.add_argument("--out", default=None, help="write OUT.json and OUT.txt")
     args = parser.parse_args(argv)
+    if (args.only_groups is not None or args.merge) and not args.out:
+        parser.error("--only-groups and --merge need --out")
     rng = np.random.default_rng(args.seed)
     fingers = [int(f) for f in args.fingers.split(",")]
     report: dict = {
@@ -137,72 +181,31 @@ def main(argv: list[str] | None = None) -> int:
     }
     lines = []
     for d in (int(x) for x in args.dims.split(",")):
-        groups: dict = collections.defaultdict(list)
-        for _ in range(args.count):
-            p = random_problem(rng, d, int(rng.choice(fingers)))
-            groups[(p.n_actuated, p.n_av)].append(p)
-        merged: dict = collections.defaultdict(list)
-        run_s = collections.Counter()
-        compile_s = collections.Counter()
-        singles = []
-        detail = []
-        for (n_a, n_av), problems in sorted(groups.items()):
-            print(f"d={d} n_a={n_a} n_av={n_av}: {len(problems)} problems", file=sys.stderr, flush=True)
-            result = run_group(problems, args.restarts, args.seed, single=not singles)
-            detail.append({"n_a": n_a, "n_av": n_av, "count": len(problems), "load1_after": os.getloadavg()[0],
-                           **{f"{m}_{k}": result[m][k] for m in ("ours", "hs3", "ochs") for k in ("run_s", "compile_s")}})
-            for method in ("ours", "hs3", "ochs"):
-                for key, value in result[method].items():
-                    if key in ("run_s", "compile_s", "single_s"):
-                        continue
-                    merged[(method, key)].append(np.asarray(value))
-                run_s[method] += result[method]["run_s"]
-                compile_s[method] += result[method]["compile_s"]
-            if "single_s" in result["ours"]:
-                singles.append(result["ours"]["single_s"])
-        data = {k: np.concatenate(v) for k, v in merged.items()}
-        count = len(data[("ours", "crash")])
-        stats: dict = {"count": count, "groups": len(groups), "group_detail": detail}
-        for method in ("ours", "hs3", "ochs"):
-            stats[method] = {
-                "median_crash": float(np.nanmedian(data[(method, "crash")])),
-                "median_min_slide": float(np.nanmedian(data[(method, "slide")])),
-                "median_min_engage": float(np.nanmedian(data[(method, "engage")])),
-                "median_min_stick": float(np.nanmedian(data[(method, "stick")])),
-                "all_positive_share": float(np.mean(data[(method, "positive")])),
-                "amortized_ms_per_problem": 1e3 * run_s[method] / count,
-                "compile_s_total": compile_s[method],
-            }
-        stats["ours"]["single_problem_ms_median"] = 1e3 * float(np.median(singles))
-        guards = data[("hs3", "guards_met")] | data[("ochs", "guards_met")]
-        ours_pos = data[("ours", "positive")]
-        baseline_pos = data[("hs3", "positive")] | data[("ochs", "positive")]
-        crash_gap = data[("ours", "crash")] - data[("ochs", "crash")]
-        stats["targets"] = {
-            "crash_ge_ochs_minus_1e-3_share": float(np.mean(crash_gap >= -1e-3)),
-            "ours_positive_where_a_baseline_meets_guards_share": float(np.mean(ours_pos[guards])) if guards.any() else None,
-            "baseline_guards_met_count": int(guards.sum()),
-            "ours_positive_count": int(ours_pos.sum()),
-            "best_baseline_positive_count": int(max(data[("hs3", "positive")].sum(), data[("ochs", "positive")].sum())),
-            "ours_ok_status_share": float(np.mean(data[("ours", "ok")])),
-            "baseline_all_positive_count": int(baseline_pos.sum()),
-            "ours_positive_where_a_baseline_all_positive_share": (
-                float(np.mean(ours_pos[baseline_pos])) if baseline_pos.any() else None
-            ),
-            # Where OCHS's own action has every score positive, ours must keep S_crash.
-            "ochs_all_positive_count": int(data[("ochs", "positive")].sum()),
-            "crash_ge_ochs_minus_1e-3_share_where_ochs_all_positive": (
-                float(np.mean((crash_gap >= -1e-3)[data[("ochs", "positive")]])) if data[("ochs", "positive")].any() else None
-            ),
-            "crash_ge_ochs_minus_1e-3_share_where_ours_all_positive": (
-                float(np.mean((crash_gap >= -1e-3)[ours_pos])) if ours_pos.any() else None
-            ),
-        }
+        groups = _draw_groups(rng, d, args.count, fingers)
+        results = []
+        for index, (key, problems) in enumerate(groups):
+            path = f"{args.out}_d{d}_g{index}.npz" if args.out else ""
+            if args.merge:
+                loaded_key, result = _load_group(path)
+                assert loaded_key == key, (loaded_key, key)
+                results.append((key, result))
+                continue
+            if args.only_groups is not None and index not in {int(i) for i in args.only_groups.split(",")}:
+                continue
+            print(f"d={d} n_a={key[0]} n_av={key[1]}: {len(problems)} problems", file=sys.stderr, flush=True)
+            result = run_group(problems, args, single=index == 0)
+            result["load1_after"] = os.getloadavg()[0]
+            if args.only_groups is not None:
+                _save_group(path, key, result)
+            results.append((key, result))
+        if args.only_groups is not None:
+            continue
+        stats, data = summarize(results)
         report["dims"][str(d)] = stats
         if args.out:  # per-problem values, in the order of the sorted shape groups
             np.savez_compressed(args.out + f"_d{d}_per_problem.npz",
                                 **{f"{m}_{k}": v for (m, k), v in data.items() if np.asarray(v).dtype != object})
-        lines.append(f"d={d}: {count} problems in {len(groups)} shape groups")
+        lines.append(f"d={d}: {stats['count']} problems in {stats['groups']} shape groups")
         for method in ("ours", "hs3", "ochs"):
             s = stats[method]
             lines.append(
@@ -214,6 +217,65 @@ def main(argv: list[str] | None = None) -> int:
         lines.append("  targets: " + json.dumps(stats["targets"]))
         _write(args.out, report, lines)
     return 0
+
+
+def summarize(results: list) -> tuple[dict, dict]:
+    """Statistics over the groups' results (``[(shape key, run_group result)]``)."""
+    merged: dict = collections.defaultdict(list)
+    run_s = collections.Counter()
+    compile_s = collections.Counter()
+    singles = []
+    detail = []
+    for (n_a, n_av), result in results:
+        detail.append({"n_a": n_a, "n_av": n_av, "count": result["count"], "load1_after": result["load1_after"],
+                       **{f"{m}_{k}": result[m][k] for m in ("ours", "hs3", "ochs") for k in ("run_s", "compile_s")}})
+        for method in ("ours", "hs3", "ochs"):
+            for key, value in result[method].items():
+                if key in ("run_s", "compile_s", "single_s"):
+                    continue
+                merged[(method, key)].append(np.asarray(value))
+            run_s[method] += result[method]["run_s"]
+            compile_s[method] += result[method]["compile_s"]
+        if "single_s" in result["ours"]:
+            singles.append(result["ours"]["single_s"])
+    data = {k: np.concatenate(v) for k, v in merged.items()}
+    count = len(data[("ours", "crash")])
+    stats: dict = {"count": count, "groups": len(results), "group_detail": detail}
+    for method in ("ours", "hs3", "ochs"):
+        stats[method] = {
+            "median_crash": float(np.nanmedian(data[(method, "crash")])),
+            "median_min_slide": float(np.nanmedian(data[(method, "slide")])),
+            "median_min_engage": float(np.nanmedian(data[(method, "engage")])),
+            "median_min_stick": float(np.nanmedian(data[(method, "stick")])),
+            "all_positive_share": float(np.mean(data[(method, "positive")])),
+            "amortized_ms_per_problem": 1e3 * run_s[method] / count,
+            "compile_s_total": compile_s[method],
+        }
+    stats["ours"]["single_problem_ms_median"] = 1e3 * float(np.median(singles))
+    guards = data[("hs3", "guards_met")] | data[("ochs", "guards_met")]
+    ours_pos = data[("ours", "positive")]
+    baseline_pos = data[("hs3", "positive")] | data[("ochs", "positive")]
+    crash_gap = data[("ours", "crash")] - data[("ochs", "crash")]
+    ochs_pos = data[("ochs", "positive")]
+
+    def share(values: np.ndarray, where: np.ndarray):  # noqa: ANN202
+        return float(np.mean(values[where])) if where.any() else None
+
+    stats["targets"] = {
+        "crash_ge_ochs_minus_1e-3_share": float(np.mean(crash_gap >= -1e-3)),
+        "ours_positive_where_a_baseline_meets_guards_share": share(ours_pos, guards),
+        "baseline_guards_met_count": int(guards.sum()),
+        "ours_positive_count": int(ours_pos.sum()),
+        "best_baseline_positive_count": int(max(data[("hs3", "positive")].sum(), ochs_pos.sum())),
+        "ours_ok_status_share": float(np.mean(data[("ours", "ok")])),
+        "baseline_all_positive_count": int(baseline_pos.sum()),
+        "ours_positive_where_a_baseline_all_positive_share": share(ours_pos, baseline_pos),
+        # Where OCHS's own action has every score positive, ours must keep S_crash.
+        "ochs_all_positive_count": int(ochs_pos.sum()),
+        "crash_ge_ochs_minus_1e-3_share_where_ochs_all_positive": share(crash_gap >= -1e-3, ochs_pos),
+        "crash_ge_ochs_minus_1e-3_share_where_ours_all_positive": share(crash_gap >= -1e-3, ours_pos),
+    }
+    return stats, data
 
 
 def _write(out: str | None, report: dict, lines: list) -> None:

@@ -31,6 +31,36 @@ def pinv(a: Float[Array, "m n"]) -> Float[Array, "n m"]:
     return jnp.linalg.pinv(a, rtol=rank_rtol(a.dtype, m, n))
 
 
+@jax.custom_jvp
+def pinv_with_cutoff(a: Float[Array, "m n"], cutoff: Float[Array, ""]) -> Float[Array, "n m"]:
+    """Pseudo-inverse keeping singular values above the *absolute* ``cutoff``.
+
+    ``jnp.linalg.pinv`` only takes a cutoff relative to the largest singular value,
+    which reads a matrix that is zero up to rounding (a rank decision made against a
+    larger matrix's scale) as full rank. Same derivative as ``jnp.linalg.pinv``
+    (Golub & Pereyra 1973, constant rank): finite at repeated singular values.
+    """
+    m, n = a.shape
+    if m == 0 or n == 0:
+        return jnp.zeros((n, m), a.dtype)
+    u, sigma, vt = jnp.linalg.svd(a, full_matrices=False)
+    kept = sigma > cutoff
+    inverse = jnp.where(kept, 1.0 / jnp.where(kept, sigma, 1.0), 0.0)
+    return (vt.T * inverse[None, :]) @ u.T
+
+
+@pinv_with_cutoff.defjvp
+def _pinv_with_cutoff_jvp(primals: tuple[Array, Array], tangents: tuple[Array, Array]) -> tuple[Array, Array]:
+    a, cutoff = primals
+    a_dot, _ = tangents  # the cutoff is a rank decision: no derivative
+    p = pinv_with_cutoff(a, cutoff)
+    # dP = -P dA P + P P^T dA^T (I - A P) + (I - P A) dA^T P^T P
+    left = jnp.eye(a.shape[1], dtype=a.dtype) - p @ a
+    right = jnp.eye(a.shape[0], dtype=a.dtype) - a @ p
+    p_dot = -p @ a_dot @ p + p @ (p.T @ (a_dot.T @ right)) + left @ (a_dot.T @ (p.T @ p))
+    return p, p_dot
+
+
 def row_space_projector(a: Float[Array, "m n"]) -> Float[Array, "n n"]:
     """Orthogonal projector ``A^+ A`` onto the row space of ``a`` (``Row(A)^T Row(A)``)."""
     return pinv(a) @ a

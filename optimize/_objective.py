@@ -41,10 +41,11 @@ import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float
 
 from jaxscore import _linalg
-from jaxscore._nominal import natural_constraint, nominal_forces
+from jaxscore._nominal import natural_constraint
 from jaxscore._scores import contact_scores, crash_score
 from jaxscore._types import Action, ContactSystem
 
+from ._equilibrium import least_norm_contact_forces
 from ._frames import ActionParams, params_to_action
 from .goal import ActionProblem
 
@@ -98,11 +99,14 @@ def soft_max(values: Float[Array, " k"], temperature: Array) -> Float[Array, ""]
     return temperature * jax.nn.logsumexp(values / temperature)
 
 
-def crash_surrogate(system: ContactSystem, C: Float[Array, "n_av n"], temperature: Array) -> Float[Array, ""]:
+def crash_surrogate(
+    system: ContactSystem, C: Float[Array, "n_av n"], temperature: Array, natural_projector: Array | None = None
+) -> Float[Array, ""]:
     """Smooth lower bound of ``S_crash = sigma_min([C; Row(N)])`` for orthonormal ``C`` rows.
 
     See the module docstring. With ``n_av = 0`` there is nothing to smooth and the
-    exact score is returned.
+    exact score is returned. ``natural_projector``: ``N^+ N`` if already known
+    (:attr:`optimize.goal.ActionProblem.natural_projector`), else computed.
 
     Examples:
       >>> import jaxscore
@@ -114,18 +118,25 @@ def crash_surrogate(system: ContactSystem, C: Float[Array, "n_av n"], temperatur
     if C.shape[0] == 0:
         empty = C[:0]
         return crash_score(system, Action(C=empty, b_C=jnp.zeros(0, C.dtype), D=empty, b_D=jnp.zeros(0, C.dtype)))
-    projector = _linalg.row_space_projector(natural_constraint(system))
+    projector = _linalg.row_space_projector(natural_constraint(system)) if natural_projector is None else natural_projector
     cosines = _linalg.singular_values(C @ projector)  # cos of principal angles to Row(N)
     squared = 1.0 - soft_max(cosines, temperature)  # <= S_crash^2
     return squared / jnp.sqrt(jnp.sqrt(squared * squared + temperature * temperature))
 
 
 def score_terms(action: Action, problem: ActionProblem, temperature: Array) -> ScoreTerms:
-    """Scores and barrier arguments of an action (exact except ``S~_crash``)."""
+    """Scores and barrier arguments of an action (exact except ``S~_crash``).
+
+    The forces are the least-norm ones of :mod:`optimize._equilibrium`, equal to the
+    core's wherever an equilibrium exists.
+    """
     system = problem.system
-    contact_force, _, _ = nominal_forces(system, action)
+    # Least-norm forces from the problem's precomputed equilibrium (optimize._equilibrium).
+    contact_force = least_norm_contact_forces(
+        system, action, problem.force_particular, problem.force_null_projector, problem.force_cutoff
+    )
     exact = contact_scores(system, action, contact_force)  # the core's masked contact scores
-    crash = crash_surrogate(system, action.C, temperature)
+    crash = crash_surrogate(system, action.C, temperature, problem.natural_projector)
     engage, stick, slide = exact.engage, exact.stick, exact.slide
     args = jnp.concatenate([crash[None], engage - problem.min_normal_force, stick, slide])
     mask = jnp.concatenate([jnp.ones(1, bool), exact.engage_mask, exact.stick_mask, exact.slide_mask])

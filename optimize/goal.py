@@ -33,6 +33,7 @@ from jaxtyping import Array, ArrayLike, Bool, Float, Int
 from jaxscore import _linalg
 from jaxscore._nominal import natural_constraint
 from jaxscore._types import Action, ContactSystem, _pytree_dataclass, _static
+from ._equilibrium import static_forces
 
 
 def rank_tolerance(dtype: Any) -> float:
@@ -78,6 +79,15 @@ class ActionProblem:
     """Force budget ``|b_D|_inf <= force_limit`` (``inf``: none)."""
     min_normal_force: Float[Array, ""]
     """Every active contact must carry ``lambda_n >= min_normal_force`` (engage barrier)."""
+    natural_projector: Float[Array, "n n"]
+    """``P = N^+ N``, the projector onto ``Row(N)`` (for the crash surrogate)."""
+    force_particular: Float[Array, " k"]
+    """``x_0 = A_0^+ b_0`` of the system-only force equalities, ``k = l d + n_a``
+    (:func:`optimize._equilibrium.static_forces`)."""
+    force_null_projector: Float[Array, "k k"]
+    """``I - A_0^+ A_0``, the projector onto their null space."""
+    force_cutoff: Float[Array, ""]
+    """Singular-value cutoff of the per-action force solve (absolute)."""
     n_av: int = _static()
     """Number of velocity-controlled directions (static)."""
 
@@ -112,7 +122,8 @@ def goal_space(system: ContactSystem, G: Array, b_G: Array) -> dict[str, Array]:
     natural = natural_constraint(system)
     velocity, null_projector, residual = goal_velocity(system, G, b_G)  # onto Null([N; G])
     rank_stacked = n - _linalg.rank_from_projector(null_projector)
-    rank_natural = _rank(natural)
+    natural_projector = _linalg.row_space_projector(natural)
+    rank_natural = _linalg.rank_from_projector(natural_projector)
     if n_a == 0:
         basis = jnp.zeros((0, 0), dtype)
         n_compatible = jnp.zeros((), jnp.int32)
@@ -127,7 +138,12 @@ def goal_space(system: ContactSystem, G: Array, b_G: Array) -> dict[str, Array]:
     )
     compatible_rows = jnp.concatenate([jnp.zeros((n_a, n_u), dtype), compatible_rows], axis=1)
     realizable = _rank(jnp.concatenate([natural, compatible_rows], axis=0)) >= rank_stacked
+    force_particular, force_null_projector, force_cutoff = static_forces(system)
     return dict(
+        natural_projector=natural_projector,
+        force_particular=force_particular,
+        force_null_projector=force_null_projector,
+        force_cutoff=force_cutoff,
         basis=basis,
         n_compatible=n_compatible,
         n_goal_rows=(rank_stacked - rank_natural).astype(jnp.int32),

@@ -5,9 +5,20 @@ Restart 0 starts from the OCHS action (:func:`optimize.baselines.ochs`) when
 force command from :func:`optimize.force.force_command` (least-norm ``b_D`` meeting
 the guards, within the budget). All restarts are solved with ``jax.vmap`` of
 :func:`optimize.solve` and the best is kept: feasible (all scores positive, goal
-realized) before infeasible, then the highest objective.
+realized) before infeasible, then the highest objective ``J`` (with the exact
+``S_crash`` in place of its surrogate, so restarts are ranked by the scores they
+report).
 
-Starting at OCHS means a restart can only improve on OCHS's objective ``J``.
+When no restart reaches every score positive, the search still returns an action
+(status ``scores_negative``), ranked by ``infeasible_rank``:
+
+* ``"weighted"`` (default): the highest weighted sum of the exact scores (the
+  weights say what matters; with ``w_crash`` dominant, the highest ``S_crash``);
+* ``"fewest_negative"``: the fewest non-positive scores, then the highest ``S_crash``.
+
+With ``from_ochs`` the OCHS start itself is a candidate too (before any step), so
+the search never returns less than OCHS by its own ranking: a solve that leaves a
+start in the feasibility phase may lower ``S_crash`` on the way.
 """
 
 from __future__ import annotations
@@ -25,8 +36,8 @@ from jaxtyping import Array
 from jaxscore._batch import sharded_map
 
 from ._frames import ActionParams, params_from_action, params_to_action, random_params
-from ._objective import Weights
-from ._solve import RESULTS, Solution, Solver, default_solver, solve
+from ._objective import Weights, crash_surrogate
+from ._solve import RESULTS, Solution, Solver, default_solver, finish, solve
 from .baselines import ochs
 from .force import force_command
 from .goal import ActionProblem
@@ -56,13 +67,37 @@ def initial_params(problem: ActionProblem, key: Array, restarts: int, from_ochs:
     return jax.vmap(lambda p: _with_qp_force(p, problem))(starts)
 
 
-def _merit(solution: Solution) -> Array:
+INFEASIBLE_RANKS = ("weighted", "fewest_negative")
+
+
+def _weighted_exact(solution: Solution, weights: Weights) -> Array:
+    """``w_crash S_crash + sum w_engage S_engage + ...`` of the exact scores (masked)."""
+    scores = solution.scores
+
+    def total(values: Array, mask: Array) -> Array:
+        return jnp.sum(jnp.where(mask, values, 0.0), axis=-1)
+
+    return (
+        weights.crash * scores.crash
+        + weights.engage * total(scores.engage, scores.engage_mask)
+        + weights.stick * total(scores.stick, scores.stick_mask)
+        + weights.slide * total(scores.slide, scores.slide_mask)
+    )
+
+
+def _merit(solution: Solution, problem: ActionProblem, weights: Weights, infeasible_rank: str) -> Array:
     ok = (solution.status == RESULTS.successful) | (solution.status == RESULTS.max_steps_reached)
-    finite = jnp.where(jnp.isfinite(solution.objective), solution.objective, -1e9)
-    count = jnp.sum(solution.negative, axis=-1).astype(finite.dtype)
-    # Failures rank below every success, then by fewer non-positive scores, then by
-    # S_crash (offsets small enough not to be absorbed in float64).
-    return jnp.where(ok, finite, -1e12 - 1e3 * count + solution.scores.crash)
+    surrogate = jax.vmap(lambda C: crash_surrogate(problem.system, C, jnp.asarray(weights.temperature), problem.natural_projector))(solution.action.C)
+    exact_objective = solution.objective + weights.crash * (solution.scores.crash - surrogate)
+    finite = jnp.where(jnp.isfinite(exact_objective), exact_objective, -1e9)
+    if infeasible_rank == "weighted":
+        fallback = -1e12 + _weighted_exact(solution, weights)
+    else:
+        count = jnp.sum(solution.negative, axis=-1).astype(finite.dtype)
+        # Offsets small enough not to be absorbed in float64.
+        fallback = -1e12 - 1e3 * count + solution.scores.crash
+    # Failures rank below every success.
+    return jnp.where(ok, finite, fallback)
 
 
 def search(
@@ -72,8 +107,12 @@ def search(
     weights: Weights = Weights(),
     solver: Solver | None = None,
     from_ochs: bool = True,
+    infeasible_rank: str = "weighted",
 ) -> Solution:
     """Best of ``restarts`` solves of one problem (jittable, vmappable; ``restarts`` static).
+
+    ``infeasible_rank`` (static) orders the candidates when none has every score
+    positive: ``"weighted"`` or ``"fewest_negative"`` (module docstring).
 
     Examples:
       >>> import jax, jax.numpy as jnp, jaxscore
@@ -84,22 +123,31 @@ def search(
       >>> int(best.status)
       0
     """
+    if infeasible_rank not in INFEASIBLE_RANKS:
+        raise ValueError(f"infeasible_rank: expected one of {INFEASIBLE_RANKS}, got {infeasible_rank!r}")
     solver = default_solver() if solver is None else solver
     starts = initial_params(problem, key, restarts, from_ochs)
     solutions = jax.vmap(lambda p: solve(problem, p, weights, solver))(starts)
-    best = jnp.argmax(_merit(solutions))
+    if from_ochs and problem.n_av > 0:
+        first = jax.tree.map(lambda x: x[0], starts)
+        zero = jnp.zeros((), jnp.int32)
+        start = finish(first, problem, weights, zero, jnp.zeros((), bool))
+        solutions = jax.tree.map(lambda xs, x: jnp.concatenate([xs, x[None]], axis=0), solutions, start)
+    best = jnp.argmax(_merit(solutions, problem, weights, infeasible_rank))
     return jax.tree.map(lambda x: x[best], solutions)
 
 
-@functools.partial(jax.jit, static_argnames=("restarts", "solver", "from_ochs"))
-def _search_chunk(problems: ActionProblem, keys: Array, weights: Weights, restarts: int, solver: Solver, from_ochs: bool) -> Solution:
-    return jax.vmap(lambda p, k: search(p, k, restarts, weights, solver, from_ochs))(problems, keys)
+@functools.partial(jax.jit, static_argnames=("restarts", "solver", "from_ochs", "infeasible_rank"))
+def _search_chunk(
+    problems: ActionProblem, keys: Array, weights: Weights, restarts: int, solver: Solver, from_ochs: bool, infeasible_rank: str
+) -> Solution:
+    return jax.vmap(lambda p, k: search(p, k, restarts, weights, solver, from_ochs, infeasible_rank))(problems, keys)
 
 
 @functools.lru_cache(maxsize=None)
-def _search_one(restarts: int, weights: Weights, solver: Solver, from_ochs: bool) -> Any:
+def _search_one(restarts: int, weights: Weights, solver: Solver, from_ochs: bool, infeasible_rank: str) -> Any:
     # One callable per configuration: sharded_map caches its compiled program per callable.
-    return lambda problem, key: search(problem, key, restarts, weights, solver, from_ochs)
+    return lambda problem, key: search(problem, key, restarts, weights, solver, from_ochs, infeasible_rank)
 
 
 def search_batch(
@@ -109,6 +157,7 @@ def search_batch(
     weights: Weights = Weights(),
     solver: Solver | None = None,
     from_ochs: bool = True,
+    infeasible_rank: str = "weighted",
     chunk_size: int = 256,
     progress: bool | None = None,
     mesh: Any = None,
@@ -141,9 +190,10 @@ def search_batch(
         index = np.minimum(np.arange(start, start + size), count - 1)
         chunk = jax.tree.map(lambda x: x[index], problems)
         if mesh is None:
-            result = _search_chunk(chunk, keys[index], weights, restarts, solver, from_ochs)
+            result = _search_chunk(chunk, keys[index], weights, restarts, solver, from_ochs, infeasible_rank)
         else:
-            result = sharded_map(_search_one(restarts, weights, solver, from_ochs), chunk, keys[index], mesh=mesh)
+            one = _search_one(restarts, weights, solver, from_ochs, infeasible_rank)
+            result = sharded_map(one, chunk, keys[index], mesh=mesh)
         take = min(size, count - start)
         outputs.append(jax.tree.map(lambda x: x[:take], result))
     return jax.tree.map(lambda *xs: jnp.concatenate(xs, axis=0), *outputs)

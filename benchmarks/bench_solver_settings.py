@@ -42,6 +42,11 @@ SETTINGS = {
     "lbfgs_100_ls20": dict(method="lbfgs", max_steps=100, linesearch_steps=20),
     "lbfgs_40_ls5 (default)": dict(method="lbfgs", max_steps=40, linesearch_steps=5),
     "adam_100_lr0.1": dict(method="adam", max_steps=100, learning_rate=0.1),
+    "adam_50_lr0.1": dict(method="adam", max_steps=50, learning_rate=0.1),
+    "adam_25_lr0.1": dict(method="adam", max_steps=25, learning_rate=0.1),
+    # Fewer restarts (OCHS plus one random start; OCHS alone) and steps: toward the 1 ms target.
+    "adam_25_lr0.1_restarts2": dict(method="adam", max_steps=25, learning_rate=0.1, restarts=2),
+    "adam_15_lr0.1_restarts1": dict(method="adam", max_steps=15, learning_rate=0.1, restarts=1),
 }
 
 
@@ -49,6 +54,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--count", type=int, default=32)
     parser.add_argument("--restarts", type=int, default=4)
+    parser.add_argument("--settings", default=",".join(SETTINGS), help="comma-separated names; the first is the reference")
     parser.add_argument("--out", default=None)
     args = parser.parse_args(argv)
     rng = np.random.default_rng(0)
@@ -65,11 +71,13 @@ def main(argv: list[str] | None = None) -> int:
     }
     reference = None
     lines = [report["machine"]]
-    for name, setting in SETTINGS.items():
+    for name in args.settings.split(","):
+        setting = dict(SETTINGS[name])
+        restarts = setting.pop("restarts", args.restarts)
         solver = make_solver(**setting)
 
-        def run(p, k, solver=solver):  # noqa: ANN001, ANN202
-            best = jax.vmap(lambda q, kk: search(q, kk, args.restarts, WEIGHTS, solver))(p, k)
+        def run(p, k, solver=solver, restarts=restarts):  # noqa: ANN001, ANN202
+            best = jax.vmap(lambda q, kk: search(q, kk, restarts, WEIGHTS, solver))(p, k)
             return best.scores.crash, best.status, best.steps
 
         start = time.perf_counter()
@@ -103,6 +111,7 @@ def main(argv: list[str] | None = None) -> int:
             "crash_ge_first_minus_1e-3_share": float(np.mean(crash >= reference[0] - 1e-3)),
             "crash_ge_first_minus_1e-3_share_where_first_feasible": float(np.mean((crash >= reference[0] - 1e-3)[reference[1]])),
             "mean_steps": float(np.mean(np.asarray(steps))),
+            "restarts": restarts,
             "load1": os.getloadavg()[0],
         }
         report["settings"][name] = row

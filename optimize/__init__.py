@@ -7,7 +7,8 @@ Single-instance functions; batch with ``jax.vmap`` (or :func:`search_batch`).
   :func:`params_from_action`, :func:`random_params`;
 * :func:`objective` ``(params, problem, weights)`` with :class:`Weights`;
 * :func:`solve` ``(problem, init_params, ...)`` -> :class:`Solution` (status in
-  :class:`RESULTS`), the optax-style :func:`make_solver`;
+  :class:`RESULTS`), the optax-style :func:`make_solver`, :func:`default_solver`
+  (L-BFGS) and :func:`fast_solver` (Adam);
 * :func:`search` / :func:`search_batch`: restarts x systems, best per system;
 * baselines :func:`hs` and :func:`ochs`; force QP :func:`optimize.force.force_command`;
 * trajectories (issue #6): :func:`make_trajectory`, :func:`refine_actions`,
@@ -25,6 +26,8 @@ from ._solve import MESSAGES as MESSAGES
 from ._solve import RESULTS as RESULTS
 from ._solve import Solution as Solution
 from ._solve import Solver as Solver
+from ._solve import default_solver as default_solver
+from ._solve import fast_solver as fast_solver
 from ._solve import make_solver as make_solver
 from ._solve import solve as solve
 from .baselines import hs as hs

@@ -203,6 +203,13 @@ def make_solver(
     Equal arguments give the same (cached) :class:`Solver`, so jitted functions that
     take it as a static argument compile once.
     """
+    for name, value, least in (
+        ("max_steps", max_steps, 0), ("linesearch_steps", linesearch_steps, 1), ("memory_size", memory_size, 1), ("patience", patience, 1)
+    ):
+        if int(value) != value or value < least:
+            raise ValueError(f"{name}: expected an integer >= {least}, got {value!r}")
+    if not learning_rate > 0:
+        raise ValueError(f"learning_rate: expected a positive number, got {learning_rate!r}")
     if method == "lbfgs":
         linesearch = optax.scale_by_zoom_linesearch(max_linesearch_steps=linesearch_steps, initial_guess_strategy="one")
         optimizer = optax.lbfgs(memory_size=memory_size, linesearch=linesearch)
@@ -321,6 +328,16 @@ def default_solver() -> Solver:
     docs/optimize.md.
     """
     return make_solver("lbfgs", max_steps=40, linesearch_steps=5)
+
+
+def fast_solver() -> Solver:
+    """The fast option: Adam, 50 steps, learning rate 0.1 (cosine-decayed).
+
+    One ``value_and_grad`` per step and no line search: about 7x cheaper than
+    :func:`default_solver` on the planar benchmark, equal where every score can be
+    made positive, but less precise at the optimum (docs/optimize.md measures both).
+    """
+    return make_solver("adam", max_steps=50, learning_rate=0.1)
 
 
 def _raise_if_failed(status: np.ndarray) -> None:

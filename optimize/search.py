@@ -1,9 +1,9 @@
 """Batch action search: K restarts x B systems in one jitted call, best per system.
 
-Restart 0 starts from the OCHS action (:func:`optimize.baselines.ochs`) when
-``from_ochs`` is set, the others from uniformly random frames; every start gets its
-force command from :func:`optimize.force.force_command` (least-norm ``b_D`` meeting
-the guards, within the budget). All restarts are solved with ``jax.vmap`` of
+Restart 0 starts from the OCHS action (:func:`optimize.baselines.ochs`, its force
+command included) when ``from_ochs`` is set, the others from uniformly random
+frames with their force command from :func:`optimize.force.force_command`
+(least-norm ``b_D`` meeting the guards, within the budget). All restarts are solved with ``jax.vmap`` of
 :func:`optimize.solve` and the best is kept: feasible (all scores positive, goal
 realized) before infeasible, then the highest objective ``J`` (with the exact
 ``S_crash`` in place of its surrogate, so restarts are ranked by the scores they
@@ -43,28 +43,43 @@ from .force import force_command
 from .goal import ActionProblem
 
 
+def _budget(problem: ActionProblem) -> Array:
+    limit = problem.force_limit
+    return jnp.where(jnp.isfinite(limit), limit, 1e12)
+
+
+def _inside_budget(b_D: Array, problem: ActionProblem) -> Array:
+    """``b_D`` made finite and strictly inside the budget (the tanh chart needs it)."""
+    max_force = _budget(problem)
+    b_D = jnp.where(jnp.all(jnp.isfinite(b_D)), b_D, 0.0)
+    return jnp.clip(b_D, -0.99 * max_force, 0.99 * max_force)
+
+
 def _with_qp_force(params: ActionParams, problem: ActionProblem) -> ActionParams:
     """Replace the start's force command by the least-norm guard-meeting one."""
     if problem.n_af == 0:
         return params
     action = params_to_action(params, problem)
-    limit = problem.force_limit
-    max_force = jnp.where(jnp.isfinite(limit), limit, 1e12)
-    command = force_command(problem.system, action, min_normal_force=problem.min_normal_force, max_force=max_force)
-    b_D = jnp.where(jnp.all(jnp.isfinite(command.b_D)), command.b_D, 0.0)
-    # Start strictly inside the budget so the tanh chart has a finite parameter.
-    b_D = jnp.clip(b_D, -0.99 * max_force, 0.99 * max_force)
+    command = force_command(problem.system, action, min_normal_force=problem.min_normal_force, max_force=_budget(problem))
+    b_D = _inside_budget(command.b_D, problem)
     return params._replace(force=params_from_action(problem, dataclasses.replace(action, b_D=b_D)).force)
 
 
 def initial_params(problem: ActionProblem, key: Array, restarts: int, from_ochs: bool = True) -> ActionParams:
-    """``restarts`` starts (leaves stacked on axis 0): OCHS first if ``from_ochs``."""
+    """``restarts`` starts (leaves stacked on axis 0): OCHS first if ``from_ochs``.
+
+    The OCHS start is OCHS's whole action, its own force command included, so it
+    is all-positive exactly where OCHS's action is; the others get the QP force
+    command of their random frame.
+    """
     keys = jax.random.split(key, restarts)
-    starts = jax.vmap(lambda k: random_params(problem, k))(keys)
+    starts = jax.vmap(lambda k: _with_qp_force(random_params(problem, k), problem))(keys)
     if from_ochs and problem.n_av > 0:
-        first = params_from_action(problem, ochs(problem).action, keys[0])
+        baseline = ochs(problem).action
+        baseline = dataclasses.replace(baseline, b_D=_inside_budget(baseline.b_D, problem))
+        first = params_from_action(problem, baseline, keys[0])
         starts = jax.tree.map(lambda s, f: s.at[0].set(f), starts, first)
-    return jax.vmap(lambda p: _with_qp_force(p, problem))(starts)
+    return starts
 
 
 INFEASIBLE_RANKS = ("weighted", "fewest_negative")

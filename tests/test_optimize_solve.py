@@ -202,3 +202,36 @@ def test_force_margin_keeps_the_force_command_inside_the_budget():
     assert np.all(engage > 1.0)  # min_normal_force still met
     gradient = jax.grad(objective)(solutions.params._replace(**{k: v[0] for k, v in solutions.params._asdict().items()}), problem, weights)
     assert all(np.all(np.isfinite(np.asarray(x))) for x in jax.tree.leaves(gradient))
+
+
+def test_search_without_a_feasible_action_ranks_by_the_weights_and_never_loses_to_ochs():
+    """No action meets 100 N of normal force on a 1 N budget. "weighted" (the default)
+    returns the candidate with the highest S_crash (w_crash dominant), at least the
+    OCHS start's; "fewest_negative" has no more non-positive scores than it."""
+    from optimize.baselines import ochs
+    from optimize.search import search
+
+    hopeless = block_problem(force_limit=1.0, min_normal_force=100.0)
+    run = jax.jit(search, static_argnames=("restarts", "infeasible_rank"))
+    weighted = run(hopeless, jax.random.key(0), restarts=2, weights=WEIGHTS)
+    fewest = run(hopeless, jax.random.key(0), restarts=2, weights=WEIGHTS, infeasible_rank="fewest_negative")
+    assert int(weighted.status) == RESULTS.scores_negative and int(fewest.status) == RESULTS.scores_negative
+    baseline = jaxscore.crash_score(hopeless.system, ochs(hopeless).action)
+    assert float(weighted.scores.crash) >= float(baseline) - 1e-12
+    assert float(weighted.scores.crash) >= float(fewest.scores.crash) - 1e-12
+    assert int(np.sum(fewest.negative)) <= int(np.sum(weighted.negative))
+    with pytest.raises(ValueError, match="infeasible_rank"):
+        search(hopeless, jax.random.key(0), restarts=1, infeasible_rank="best")
+
+
+@pytest.mark.parametrize(
+    "kwargs, field",
+    [({"method": "sgd"}, "method"), ({"max_steps": -1}, "max_steps"), ({"linesearch_steps": 0}, "linesearch_steps"),
+     ({"memory_size": 0}, "memory_size"), ({"learning_rate": 0.0}, "learning_rate"), ({"patience": 0}, "patience")],
+)
+def test_make_solver_bad_hyperparameters_give_one_line_errors(kwargs, field):
+    from optimize._solve import make_solver
+
+    with pytest.raises(ValueError, match=field) as error:
+        make_solver(**kwargs)
+    assert "\n" not in str(error.value)

@@ -1,0 +1,113 @@
+"""Benchmark: cost of one objective evaluation, and of its force solve, per instance.
+
+The force solve of the optimizer (:mod:`optimize._equilibrium`, the action-independent
+part done once per problem) against the core's full pseudo-inverse
+(:func:`jaxscore._nominal.nominal_forces`), value and gradient, side by side in one
+process on the same batch of random Table-I problems (one shape group); and the whole
+objective's value and ``value_and_grad``.
+
+Usage::
+
+    .venv/bin/python benchmarks/bench_objective.py --out benchmarks/results/objective_cpu
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+from jaxscore._nominal import nominal_forces  # noqa: E402
+from optimize._equilibrium import least_norm_contact_forces  # noqa: E402
+from optimize._frames import params_to_action, random_params  # noqa: E402
+from optimize._objective import Weights, feasibility_penalty, feasible, objective_from_terms, terms_at  # noqa: E402
+from optimize.random_problems import batch_problems, random_problem  # noqa: E402
+
+WEIGHTS = Weights(crash=1.0, barrier=1e-5)
+
+
+def _loss(params, problem):  # noqa: ANN001, ANN202
+    terms = terms_at(params, problem, WEIGHTS)
+    return jnp.where(feasible(terms), -objective_from_terms(terms, WEIGHTS), feasibility_penalty(terms))
+
+
+def _full_forces(params, problem):  # noqa: ANN001, ANN202
+    return nominal_forces(problem.system, params_to_action(params, problem))[0]
+
+
+def _reduced_forces(params, problem):  # noqa: ANN001, ANN202
+    action = params_to_action(params, problem)
+    return least_norm_contact_forces(
+        problem.system, action, problem.force_particular, problem.force_null_projector, problem.force_cutoff
+    )
+
+
+def _squared(fn):  # noqa: ANN001, ANN202
+    return lambda p, q: jnp.sum(fn(p, q) ** 2)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--count", type=int, default=1000)
+    parser.add_argument("--cases", default="2:2,3:1", help="d:n_fingers pairs")
+    parser.add_argument("--out", default=None)
+    args = parser.parse_args(argv)
+    report: dict = {"machine": f"{platform.machine()} cpus={os.cpu_count()} load1_start={os.getloadavg()[0]:.1f}",
+                    "jax": jax.__version__, "count": args.count, "cases": {}}
+    lines = [report["machine"]]
+    for case in args.cases.split(","):
+        d, fingers = (int(x) for x in case.split(":"))
+        rng = np.random.default_rng(0)
+        problems: list = []
+        while len(problems) < args.count:  # one shape group: the first (n_a, n_av) drawn
+            p = random_problem(rng, d, fingers)
+            if not problems or (p.n_actuated, p.n_av) == (problems[0].n_actuated, problems[0].n_av):
+                problems.append(p)
+        batch = batch_problems(problems, force_limit=100.0, min_normal_force=0.1)
+        params = jax.vmap(random_params)(batch, jax.random.split(jax.random.key(0), args.count))
+        fns = {
+            "forces_full_pinv": jax.vmap(_full_forces),
+            "forces_reduced": jax.vmap(_reduced_forces),
+            "forces_full_pinv_grad": jax.vmap(jax.grad(_squared(_full_forces))),
+            "forces_reduced_grad": jax.vmap(jax.grad(_squared(_reduced_forces))),
+            "objective": jax.vmap(_loss),
+            "objective_value_and_grad": jax.vmap(jax.value_and_grad(_loss)),
+        }
+        rows = {}
+        for name, fn in fns.items():
+            compiled = jax.jit(fn).lower(params, batch).compile()
+            jax.block_until_ready(compiled(params, batch))
+            times = []
+            for _ in range(5):
+                start = time.perf_counter()
+                jax.block_until_ready(compiled(params, batch))
+                times.append(time.perf_counter() - start)
+            rows[name] = {"us_per_instance_median": 1e6 * float(np.median(times)) / args.count, "load1": os.getloadavg()[0]}
+        shape = f"d={d} fingers={fingers} jacobian {tuple(batch.system.jacobian.shape[1:])} n_av={problems[0].n_av}"
+        report["cases"][shape] = rows
+        lines.append(shape)
+        for name, row in rows.items():
+            lines.append(f"  {name:26s} {row['us_per_instance_median']:8.1f} us/instance  load {row['load1']:.1f}")
+        lines.append(f"  ratio full/reduced: value {rows['forces_full_pinv']['us_per_instance_median'] / rows['forces_reduced']['us_per_instance_median']:.1f}x, "
+                     f"gradient {rows['forces_full_pinv_grad']['us_per_instance_median'] / rows['forces_reduced_grad']['us_per_instance_median']:.1f}x")
+        print("\n".join(lines[-8:]), flush=True)
+    if args.out:
+        with open(args.out + ".json", "w", encoding="utf-8") as handle:
+            json.dump(report, handle, indent=1)
+        with open(args.out + ".txt", "w", encoding="utf-8") as handle:
+            handle.write("\n".join(lines) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -78,6 +78,8 @@ def _timed(compiled, *args):  # noqa: ANN001, ANN202
 def solver_from_args(args: argparse.Namespace):  # noqa: ANN201
     if args.solver == "default":
         return default_solver()
+    if args.solver == "lbfgs":
+        return make_solver("lbfgs", max_steps=args.lbfgs_steps, linesearch_steps=args.linesearch_steps)
     return make_solver("adam", max_steps=args.adam_steps, learning_rate=args.adam_lr)
 
 
@@ -157,7 +159,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--fingers", default="1,2,3", help="finger counts drawn from (uniformly)")
     parser.add_argument("--restarts", type=int, default=4)
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--solver", choices=("default", "adam"), default="default")
+    parser.add_argument("--solver", choices=("default", "adam", "lbfgs"), default="default")
+    parser.add_argument("--lbfgs-steps", type=int, default=40)
+    parser.add_argument("--linesearch-steps", type=int, default=5, help="lbfgs: 0 = no line search")
     parser.add_argument("--adam-steps", type=int, default=100)
     parser.add_argument("--adam-lr", type=float, default=0.1)
     parser.add_argument("--infeasible-rank", choices=("weighted", "fewest_negative"), default="weighted")
@@ -177,6 +181,7 @@ def main(argv: list[str] | None = None) -> int:
         "force_limit": FORCE_LIMIT,
         "min_normal_force": MIN_NORMAL_FORCE,
         "weights": WEIGHTS._asdict(),
+        "solver": (" ".join(default_solver.__doc__.split()[:40]) if args.solver == "default" else args.solver),
         "dims": {},
     }
     lines = []

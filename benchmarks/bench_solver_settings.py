@@ -40,7 +40,10 @@ SETTINGS = {
     # optax.lbfgs() defaults (zoom line search of up to 20 evaluations), 100 steps:
     # the default before this benchmark existed.
     "lbfgs_100_ls20": dict(method="lbfgs", max_steps=100, linesearch_steps=20),
-    "lbfgs_40_ls5 (default)": dict(method="lbfgs", max_steps=40, linesearch_steps=5),
+    "lbfgs_40_ls5 (previous default)": dict(method="lbfgs", max_steps=40, linesearch_steps=5),
+    # No line search: whole L-BFGS steps, accepted only if they lower the loss.
+    "lbfgs_40_ls0": dict(method="lbfgs", max_steps=40, linesearch_steps=0),
+    "lbfgs_100_ls0 (default)": dict(method="lbfgs", max_steps=100, linesearch_steps=0),
     "adam_100_lr0.1": dict(method="adam", max_steps=100, learning_rate=0.1),
     "adam_50_lr0.1": dict(method="adam", max_steps=50, learning_rate=0.1),
     "adam_25_lr0.1": dict(method="adam", max_steps=25, learning_rate=0.1),

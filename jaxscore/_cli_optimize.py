@@ -43,7 +43,7 @@ def add_parser(subparsers: Any) -> None:
     parser.add_argument("--restarts", type=int, default=4, help="random restarts (besides the OCHS start; default 4)")
     parser.add_argument("--weights", default=DEFAULT_WEIGHTS, help=f"objective weights, e.g. {DEFAULT_WEIGHTS}")
     parser.add_argument("--method", choices=("lbfgs", "adam"), default="lbfgs",
-                        help="optimizer: lbfgs (default: 40 steps, line searches of <= 5 evaluations) or adam (optimize.fast_solver(): 50 steps, about 7x faster)")
+                        help="optimizer: lbfgs (default: 100 steps, no line search) or adam (50 steps, learning rate 0.1)")
     parser.add_argument("--seed", type=int, default=0, help="random seed of the restarts")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     parser.set_defaults(func=run)
@@ -145,14 +145,14 @@ def _negative_names(negative: np.ndarray, l: int) -> list[str]:
 def run(args: argparse.Namespace) -> int:
     jax.config.update("jax_enable_x64", True)
     from jaxscore import io
-    from optimize._solve import MESSAGES, default_solver, fast_solver
+    from optimize._solve import MESSAGES, default_solver, make_solver
     from optimize.search import search_batch
 
     if args.restarts < 1:
         raise CliError(f"--restarts: expected >= 1, got {args.restarts}")
     weights = parse_weights(args.weights)
     problem, info = load_problem(args.file)
-    solver = default_solver() if args.method == "lbfgs" else fast_solver()
+    solver = default_solver() if args.method == "lbfgs" else make_solver("adam", max_steps=50, learning_rate=0.1)
     batch = jax.tree.map(lambda x: jnp.asarray(x)[None], problem)
     best = search_batch(batch, jax.random.key(args.seed), restarts=args.restarts, weights=weights, solver=solver, chunk_size=1, progress=False)
     best = jax.tree.map(lambda x: x[0], best)

@@ -8,7 +8,7 @@ Single-instance functions; batch with ``jax.vmap`` (or :func:`search_batch`).
 * :func:`objective` ``(params, problem, weights)`` with :class:`Weights`;
 * :func:`solve` ``(problem, init_params, ...)`` -> :class:`Solution` (status in
   :class:`RESULTS`), the optax-style :func:`make_solver`, :func:`default_solver`
-  (L-BFGS) and :func:`fast_solver` (Adam);
+  and :func:`fast_solver` (both L-BFGS);
 * :func:`search` / :func:`search_batch`: restarts x systems, best per system;
 * baselines :func:`hs` and :func:`ochs`; force QP :func:`optimize.force.force_command`;
 * trajectories (issue #6): :func:`make_trajectory`, :func:`refine_actions`,

@@ -199,18 +199,24 @@ def make_solver(
       memory_size: L-BFGS memory.
       linesearch_steps: most loss evaluations of one L-BFGS zoom line search. Under
         ``vmap`` every lane waits for the slowest search, so this caps a step's cost.
+        ``0``: no line search; the L-BFGS step is taken whole and accepted only if it
+        lowers the loss, else retried at half the scale on the next step (a
+        backtracking search spread over steps, one evaluation each).
 
     Equal arguments give the same (cached) :class:`Solver`, so jitted functions that
     take it as a static argument compile once.
     """
     for name, value, least in (
-        ("max_steps", max_steps, 0), ("linesearch_steps", linesearch_steps, 1), ("memory_size", memory_size, 1), ("patience", patience, 1)
+        ("max_steps", max_steps, 0), ("linesearch_steps", linesearch_steps, 0), ("memory_size", memory_size, 1), ("patience", patience, 1)
     ):
         if int(value) != value or value < least:
             raise ValueError(f"{name}: expected an integer >= {least}, got {value!r}")
     if not learning_rate > 0:
         raise ValueError(f"learning_rate: expected a positive number, got {learning_rate!r}")
-    if method == "lbfgs":
+    monotone = method == "lbfgs" and linesearch_steps == 0
+    if monotone:
+        optimizer = optax.lbfgs(learning_rate=1.0, memory_size=memory_size, linesearch=None)
+    elif method == "lbfgs":
         linesearch = optax.scale_by_zoom_linesearch(max_linesearch_steps=linesearch_steps, initial_guess_strategy="one")
         optimizer = optax.lbfgs(memory_size=memory_size, linesearch=linesearch)
     elif method == "adam":
@@ -280,6 +286,8 @@ def make_solver(
         )
         candidate_grad = _finite(candidate_grad)._replace(base=jnp.zeros_like(state.params.base))
         accept = jnp.isfinite(candidate_value) & ((phase == 0) | now_feasible)
+        if monotone:  # no line search: only descent steps (a refresh step moves nothing)
+            accept = accept & ((candidate_value <= state.value) | state.refresh)
         params = _select(accept, candidate, state.params)
         opt_state = _select(accept, opt_state, state.opt_state)
         scale = jnp.where(accept, jnp.minimum(1.0, 2.0 * state.scale), 0.5 * state.scale)
@@ -320,24 +328,26 @@ def make_solver(
 
 
 def default_solver() -> Solver:
-    """The solver :func:`solve` uses when none is given: L-BFGS, 40 steps, line searches
-    of at most 5 evaluations (``make_solver("lbfgs", 40, linesearch_steps=5)``).
+    """The solver :func:`solve` uses when none is given: L-BFGS, 100 steps, no line search (``make_solver("lbfgs", 100, linesearch_steps=0)``).
 
-    Under ``vmap`` a step costs what the slowest lane's line search costs, so the cap
-    matters more than the step count; measured against other settings in
-    docs/optimize.md.
+    A whole L-BFGS step is accepted only if it lowers the loss, else retried at half
+    the scale on the next step: one ``value_and_grad`` per step. Under ``vmap`` a zoom
+    line search costs every lane what the slowest lane's costs; without it a step
+    costs one evaluation, about 8x less than with a line search of up to 5
+    evaluations (the previous default), for the same results on the benchmark's
+    sample (measured against other settings in docs/optimize.md).
     """
-    return make_solver("lbfgs", max_steps=40, linesearch_steps=5)
+    return make_solver("lbfgs", max_steps=100, linesearch_steps=0)
 
 
 def fast_solver() -> Solver:
-    """The fast option: Adam, 50 steps, learning rate 0.1 (cosine-decayed).
+    """A cheaper option: L-BFGS, 40 steps, no line search (``make_solver("lbfgs", 40, linesearch_steps=0)``).
 
-    One ``value_and_grad`` per step and no line search: about 7x cheaper than
-    :func:`default_solver` on the planar benchmark, equal where every score can be
-    made positive, but less precise at the optimum (docs/optimize.md measures both).
+    About half the cost of :func:`default_solver`; on the planar benchmark it made
+    every score positive on 229 problems of 1000 where the default did on 234, and
+    converges less often within its steps (docs/optimize.md).
     """
-    return make_solver("adam", max_steps=50, learning_rate=0.1)
+    return make_solver("lbfgs", max_steps=40, linesearch_steps=0)
 
 
 def _raise_if_failed(status: np.ndarray) -> None:

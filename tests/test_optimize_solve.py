@@ -184,7 +184,11 @@ def test_search_batch_sharded_over_a_mesh_equals_the_plain_batch():
     assert sharded.status.shape == (3,)
     np.testing.assert_array_equal(np.asarray(sharded.status), np.asarray(plain.status))
     np.testing.assert_allclose(sharded.objective, plain.objective, rtol=1e-9)
-    np.testing.assert_allclose(sharded.action.C, plain.action.C, atol=1e-5)
+    # C and -C (with b_C = C v*) are the same command; restarts reaching both tie in
+    # the objective, and rounding picks either.
+    C_sharded, C_plain = np.asarray(sharded.action.C), np.asarray(plain.action.C)
+    sign = np.sign(np.sum(C_sharded * C_plain, axis=-1, keepdims=True))
+    np.testing.assert_allclose(sign * C_sharded, C_plain, atol=1e-5)
     np.testing.assert_allclose(sharded.scores.crash, plain.scores.crash, atol=1e-8)
 
 
@@ -226,7 +230,7 @@ def test_search_without_a_feasible_action_ranks_by_the_weights_and_never_loses_t
 
 @pytest.mark.parametrize(
     "kwargs, field",
-    [({"method": "sgd"}, "method"), ({"max_steps": -1}, "max_steps"), ({"linesearch_steps": 0}, "linesearch_steps"),
+    [({"method": "sgd"}, "method"), ({"max_steps": -1}, "max_steps"), ({"linesearch_steps": -1}, "linesearch_steps"),
      ({"memory_size": 0}, "memory_size"), ({"learning_rate": 0.0}, "learning_rate"), ({"patience": 0}, "patience")],
 )
 def test_make_solver_bad_hyperparameters_give_one_line_errors(kwargs, field):

@@ -44,6 +44,8 @@ SETTINGS = {
     # No line search: whole L-BFGS steps, accepted only if they lower the loss.
     "lbfgs_40_ls0": dict(method="lbfgs", max_steps=40, linesearch_steps=0),
     "lbfgs_100_ls0 (default)": dict(method="lbfgs", max_steps=100, linesearch_steps=0),
+    # No step at all: the fixed cost (starts, force QPs, OCHS, final exact scoring).
+    "no_steps": dict(method="lbfgs", max_steps=0, linesearch_steps=0),
     "adam_100_lr0.1": dict(method="adam", max_steps=100, learning_rate=0.1),
     "adam_50_lr0.1": dict(method="adam", max_steps=50, learning_rate=0.1),
     "adam_25_lr0.1": dict(method="adam", max_steps=25, learning_rate=0.1),

@@ -363,8 +363,10 @@ def finish(params: ActionParams, problem: ActionProblem, weights: Weights, steps
     action = params_to_action(params, problem)
     terms = terms_at(params, problem, weights)
     exact = exact_scores(system, action)
-    # Exact arguments (the surrogate crash is a lower bound; report the true score).
-    args = terms.barrier_args.at[0].set(exact.crash)
+    # The status follows the reported exact scores: the surrogate crash is a lower
+    # bound, and the objective's force solve may differ from the core's by rounding
+    # (a score of 0 can come out +1e-17 in one and -1e-17 in the other).
+    args = jnp.concatenate([exact.crash[None], exact.engage - problem.min_normal_force, exact.stick, exact.slide])
     negative = terms.barrier_mask & (args <= 0)
     all_positive = ~jnp.any(negative)
     included, rank_gap, residual = goal_inclusion(system, action, problem.goal_matrix, problem.goal_rhs)

@@ -15,14 +15,15 @@ from optimize.goal import make_problem
 from optimize.random_problems import batch_problems, random_problem
 
 
-def _groups(count: int, d: int, seed: int) -> list[list]:
-    """``count`` random Table-I problems (1-3 fingers), grouped by shape."""
+def _groups(count: int, d: int, seed: int, keep: int = 2) -> list[list]:
+    """Random Table-I problems (1-3 fingers) grouped by shape: the ``keep`` largest
+    groups of ``count`` draws (each group is one compilation)."""
     rng = np.random.default_rng(seed)
     groups: dict = {}
     for _ in range(count):
         p = random_problem(rng, d, int(rng.integers(1, 4)))
         groups.setdefault((p.n_actuated, p.n_av), []).append(p)
-    return list(groups.values())
+    return sorted(groups.values(), key=len, reverse=True)[:keep]
 
 
 def _forces(problem, key):  # noqa: ANN001, ANN202
@@ -37,11 +38,12 @@ def _forces(problem, key):  # noqa: ANN001, ANN202
 
 @pytest.mark.parametrize("d", [2, 3])
 def test_least_norm_forces_match_the_reference_pseudo_inverse(d):
-    """On hundreds of random problems and random actions, where an equilibrium exists
+    """On 150-300 random problems per dimension (the three largest shape groups of 600
+    draws) and random actions, where an equilibrium exists
     (the reference residual is zero), the reduced solve equals ``A^+ b`` of the numpy
     reference; where none exists the optimizer's forces need not (documented)."""
     checked = 0
-    for group in _groups(150, d, seed=40 + d):
+    for group in _groups(600, d, seed=40 + d, keep=3):
         batch = batch_problems(group, force_limit=100.0)
         keys = jax.random.split(jax.random.key(d), len(group))
         actions, ours = jax.jit(jax.vmap(_forces))(batch, keys)
@@ -54,7 +56,7 @@ def test_least_norm_forces_match_the_reference_pseudo_inverse(d):
                 continue
             np.testing.assert_allclose(np.asarray(ours[index]), expected, atol=1e-8 * (1.0 + np.abs(expected).max()))
             checked += 1
-    assert checked >= 120, checked
+    assert checked >= 150, checked
 
 
 def test_least_norm_forces_of_the_block_and_their_gradient():

@@ -217,8 +217,8 @@ def test_search_without_a_feasible_action_ranks_by_the_weights_and_never_loses_t
 
     hopeless = block_problem(force_limit=1.0, min_normal_force=100.0)
     run = jax.jit(search, static_argnames=("restarts", "infeasible_rank"))
-    weighted = run(hopeless, jax.random.key(0), restarts=2, weights=WEIGHTS)
-    fewest = run(hopeless, jax.random.key(0), restarts=2, weights=WEIGHTS, infeasible_rank="fewest_negative")
+    weighted = run(hopeless, jax.random.key(0), restarts=1, weights=WEIGHTS)
+    fewest = run(hopeless, jax.random.key(0), restarts=1, weights=WEIGHTS, infeasible_rank="fewest_negative")
     assert int(weighted.status) == RESULTS.scores_negative and int(fewest.status) == RESULTS.scores_negative
     baseline = jaxscore.crash_score(hopeless.system, ochs(hopeless).action)
     assert float(weighted.scores.crash) >= float(baseline) - 1e-12

@@ -14,7 +14,6 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import sys
@@ -32,6 +31,7 @@ from optimize._equilibrium import least_norm_contact_forces  # noqa: E402
 from optimize._frames import params_to_action, random_params  # noqa: E402
 from optimize._objective import Weights, feasibility_penalty, feasible, objective_from_terms, terms_at  # noqa: E402
 from optimize.random_problems import batch_problems, random_problem  # noqa: E402
+from _results import write_results  # noqa: E402  (benchmarks/_results.py, beside this script)
 
 WEIGHTS = Weights(crash=1.0, barrier=1e-5)
 
@@ -102,10 +102,7 @@ def main(argv: list[str] | None = None) -> int:
                      f"gradient {rows['forces_full_pinv_grad']['us_per_instance_median'] / rows['forces_reduced_grad']['us_per_instance_median']:.1f}x")
         print("\n".join(lines[-8:]), flush=True)
     if args.out:
-        with open(args.out + ".json", "w", encoding="utf-8") as handle:
-            json.dump(report, handle, indent=1)
-        with open(args.out + ".txt", "w", encoding="utf-8") as handle:
-            handle.write("\n".join(lines) + "\n")
+        write_results(args.out, report, lines)
     return 0
 
 

@@ -44,6 +44,7 @@ from optimize._solve import RESULTS, default_solver, make_solver  # noqa: E402
 from optimize.baselines import hs, ochs  # noqa: E402
 from optimize.random_problems import batch_problems, random_problem  # noqa: E402
 from optimize.search import search  # noqa: E402
+from _results import write_results  # noqa: E402  (benchmarks/_results.py, beside this script)
 
 FORCE_LIMIT = 100.0
 MIN_NORMAL_FORCE = 0.1
@@ -288,11 +289,7 @@ def _write(out: str | None, report: dict, lines: list) -> None:
     text = "\n".join([report["machine"], report["machine_end"], f"jax {report['jax']} on {report['device']}", *lines])
     print(text)
     if out:  # OUT.json and OUT.txt
-        os.makedirs(os.path.dirname(out) or ".", exist_ok=True)
-        with open(out + ".json", "w", encoding="utf-8") as handle:
-            json.dump(report, handle, indent=1)
-        with open(out + ".txt", "w", encoding="utf-8") as handle:
-            handle.write(text + "\n")
+        write_results(out, report, [text])
 
 
 if __name__ == "__main__":

@@ -14,7 +14,6 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import sys
@@ -34,6 +33,7 @@ from optimize._objective import Weights  # noqa: E402
 from optimize._solve import RESULTS, make_solver  # noqa: E402
 from optimize.random_problems import batch_problems, random_problem  # noqa: E402
 from optimize.search import search  # noqa: E402
+from _results import write_results  # noqa: E402  (benchmarks/_results.py, beside this script)
 
 WEIGHTS = Weights(crash=1.0, engage=0.0, stick=0.0, slide=0.0, barrier=1e-5)
 SETTINGS = {
@@ -126,10 +126,7 @@ def main(argv: list[str] | None = None) -> int:
                      f"  load {row['load1']:.1f}")
         print(lines[-1], flush=True)
     if args.out:
-        with open(args.out + ".json", "w", encoding="utf-8") as handle:
-            json.dump(report, handle, indent=1)
-        with open(args.out + ".txt", "w", encoding="utf-8") as handle:
-            handle.write("\n".join(lines) + "\n")
+        write_results(args.out, report, lines)
     return 0
 
 

@@ -239,3 +239,20 @@ def test_make_solver_bad_hyperparameters_give_one_line_errors(kwargs, field):
     with pytest.raises(ValueError, match=field) as error:
         make_solver(**kwargs)
     assert "\n" not in str(error.value)
+
+
+def test_fast_solver_realizes_the_goal_and_reaches_the_default_objective():
+    """optimize.fast_solver (L-BFGS, 40 steps, no line search) on the block from every
+    restart: every score positive, the goal realized, and the best objective within
+    1e-6 of the default solver's."""
+    import optimize
+
+    problem = block_problem()
+    starts = jax.vmap(lambda a: alpha_params(problem, a, 0.0))(jnp.asarray(START_ALPHAS))
+    run = jax.jit(jax.vmap(lambda p, solver: solve(problem, p, WEIGHTS, solver), in_axes=(0, None)), static_argnums=1)
+    fast = run(starts, optimize.fast_solver())
+    default = run(starts, optimize.default_solver())
+    assert np.all(np.isin(np.asarray(fast.status), [RESULTS.successful, RESULTS.max_steps_reached])), fast.status
+    assert np.all(np.asarray(fast.goal_included))
+    assert np.all(np.asarray(fast.steps) <= optimize.fast_solver().max_steps)
+    assert float(jnp.max(fast.objective)) >= float(jnp.max(default.objective)) - 1e-6

@@ -14,8 +14,8 @@ every solution is ``x_0 + P y``, and since ``x_0`` is orthogonal to ``Null(A_0)`
 with ``D_a``, ``P_a``, ``x_0,a`` the actuated parts. ``x_0`` and ``P`` are computed
 once per problem (:func:`static_forces`, kept in :class:`optimize.goal.ActionProblem`);
 each evaluation then takes the pseudo-inverse of the ``n_af x cols`` matrix ``M``
-instead of the whole ``A``: about 5x faster, 4x for the gradient, on planar
-two-finger problems.
+instead of the whole ``A``: 7.1x faster, 5.6x with the gradient, on planar
+two-finger problems (``benchmarks/results/objective_cpu.txt``).
 
 Equal to :func:`jaxscore.nominal`'s forces whenever ``A x = b`` is consistent (an
 equilibrium exists); where it is not, both are least-squares compromises, of

@@ -17,9 +17,10 @@ The optimizer state is re-initialized when the phase changes (L-BFGS memory belo
 to one function). Gradients are sanitized (non-finite entries set to 0) before they
 reach the optimizer, so no NaN ever enters its state.
 
-Methods: ``"lbfgs"`` (``optax.lbfgs`` with its zoom line search; default, converges in
-far fewer steps here, see docs/optimize.md) and ``"adam"`` (``optax.adam`` with a
-cosine-decayed learning rate). jaxopt is not used.
+Methods: ``"lbfgs"`` (``optax.lbfgs``, with its zoom line search or, with
+``linesearch_steps=0`` as in :func:`default_solver`, whole steps kept only if they
+lower the loss) and ``"adam"`` (``optax.adam`` with a cosine-decayed learning rate);
+docs/optimize.md compares them. jaxopt is not used.
 """
 
 from __future__ import annotations
@@ -333,9 +334,9 @@ def default_solver() -> Solver:
     A whole L-BFGS step is accepted only if it lowers the loss, else retried at half
     the scale on the next step: one ``value_and_grad`` per step. Under ``vmap`` a zoom
     line search costs every lane what the slowest lane's costs; without it a step
-    costs one evaluation, about 8x less than with a line search of up to 5
-    evaluations (the previous default), for the same results on the benchmark's
-    sample (measured against other settings in docs/optimize.md).
+    costs one evaluation. Against the previous default (40 steps, line searches of
+    up to 5 evaluations) it measured 9.9 against 46.1 ms per problem in a batch, with
+    the same results on the benchmark's sample (docs/optimize.md).
     """
     return make_solver("lbfgs", max_steps=100, linesearch_steps=0)
 
@@ -343,9 +344,10 @@ def default_solver() -> Solver:
 def fast_solver() -> Solver:
     """A cheaper option: L-BFGS, 40 steps, no line search (``make_solver("lbfgs", 40, linesearch_steps=0)``).
 
-    About half the cost of :func:`default_solver`; on the planar benchmark it made
-    every score positive on 229 problems of 1000 where the default did on 234, and
-    converges less often within its steps (docs/optimize.md).
+    Measured 6.4 ms per problem in a batch and 11.9 ms alone, against 9.9 and 22.6 ms
+    for :func:`default_solver`; on the planar benchmark it made every score positive
+    on 229 problems of 1000 where the default did on 233, and it converges less often
+    within its steps (docs/optimize.md).
     """
     return make_solver("lbfgs", max_steps=40, linesearch_steps=0)
 

@@ -4,8 +4,9 @@ Problems: :mod:`optimize.random_problems` (one object; 1-3 environment contacts,
 sticking or sliding; 1-3 fingers with 1-3 sticking contacts each; planar and spatial;
 a random feasible goal; weight along -y / -z), fixed seed. Every method gets the
 same force budget and minimum normal force. Problems are grouped by shape ``(d,
-n_fingers, n_av)``; each group is one compiled ``jit(vmap(...))`` per method
-(compiled ahead of time, so timings exclude compilation).
+n_fingers, n_av)``; per group, the baselines are one compiled ``jit(vmap(...))``
+each (compiled ahead of time) and ours is ``optimize.search_batch`` (its lane
+schedule), called once to compile and then timed; timings exclude compilation.
 
 Reported per method and dimension: S_crash, min S_slide, min S_engage, min S_stick
 of the returned action (medians), the share of problems with every score positive,
@@ -43,7 +44,7 @@ from optimize._objective import Weights  # noqa: E402
 from optimize._solve import RESULTS, default_solver, make_solver  # noqa: E402
 from optimize.baselines import hs, ochs  # noqa: E402
 from optimize.random_problems import batch_problems, random_problem  # noqa: E402
-from optimize.search import search  # noqa: E402
+from optimize.search import search, search_batch  # noqa: E402
 from _results import write_results  # noqa: E402  (benchmarks/_results.py, beside this script)
 
 FORCE_LIMIT = 100.0
@@ -91,9 +92,13 @@ def run_group(problems: list, args: argparse.Namespace, single: bool) -> dict:
     solver = solver_from_args(args)
     restarts, rank = args.restarts, args.infeasible_rank
 
-    def ours(p, k):  # noqa: ANN001, ANN202
+    def ours(p, k):  # noqa: ANN001, ANN202  (one problem alone)
         best = jax.vmap(lambda q, kk: search(q, kk, restarts, WEIGHTS, solver, infeasible_rank=rank))(p, k)
         return best.scores, best.status, best.goal_included
+
+    def ours_batch(p, key):  # noqa: ANN001, ANN202  (the batch: search_batch's lane schedule)
+        best = search_batch(p, key, restarts, WEIGHTS, solver, infeasible_rank=rank, chunk_size=count, progress=False)
+        return jax.block_until_ready((best.scores, best.status, best.goal_included))
 
     def hs3(p, k):  # noqa: ANN001, ANN202
         out = jax.vmap(lambda q, kk: hs(q, kk, starts=3))(p, k)
@@ -104,9 +109,13 @@ def run_group(problems: list, args: argparse.Namespace, single: bool) -> dict:
         return jax.vmap(jaxscore.scores)(p.system, out.action), out.guards_met
 
     result: dict = {"count": count}
-    for name, fn, args in (("ours", ours, (batch, keys)), ("hs3", hs3, (batch, keys)), ("ochs", ochs_, (batch,))):
-        compiled, compile_s = _compiled(fn, *args)
-        out, run_s = _timed(compiled, *args)
+    for name, fn, args in (("ours", ours_batch, (batch, jax.random.key(args.seed))), ("hs3", hs3, (batch, keys)), ("ochs", ochs_, (batch,))):
+        if name == "ours":  # not one jitted function: the first call compiles its parts
+            _, compile_s = _timed(fn, *args)
+            out, run_s = _timed(fn, *args)
+        else:
+            compiled, compile_s = _compiled(fn, *args)
+            out, run_s = _timed(compiled, *args)
         summary = _summary(out[0])
         if name == "ours":
             summary["ok"] = np.isin(np.asarray(out[1]), [RESULTS.successful, RESULTS.max_steps_reached]) & np.asarray(out[2])

@@ -97,6 +97,8 @@ class SolveState(NamedTuple):
     """Step multiplier, halved on each rejected step."""
     stall: Int[Array, ""]
     """Consecutive steps with relative loss change below ``rtol``."""
+    anchor: Float[Array, ""]
+    """Feasibility penalty at the start of the current ``feasibility_window``."""
     best_params: ActionParams
     best_phase: Int[Array, ""]
     best_value: Float[Array, ""]
@@ -186,6 +188,9 @@ def make_solver(
     patience: int = 5,
     memory_size: int = 10,
     linesearch_steps: int = 20,
+    feasibility_steps: int | None = None,
+    feasibility_rtol: float = 0.0,
+    feasibility_window: int = 10,
 ) -> Solver:
     """A :class:`Solver`.
 
@@ -203,12 +208,23 @@ def make_solver(
         ``0``: no line search; the L-BFGS step is taken whole and accepted only if it
         lowers the loss, else retried at half the scale on the next step (a
         backtracking search spread over steps, one evaluation each).
+      feasibility_steps: a solve still in the feasibility phase after this many
+        steps stops there (status ``scores_negative``); ``None``: ``max_steps``.
+        Starts that reach every score positive do so early (on the benchmark's
+        problems, within 40 steps for all but a few in a thousand), while the others
+        would spend every remaining step on a penalty that no longer reaches zero.
+      feasibility_rtol: a solve in the feasibility phase also stops when its penalty
+        fell by less than this fraction over the last ``feasibility_window`` steps
+        (``0``: only when it did not fall at all, every step of the window rejected).
+      feasibility_window: see ``feasibility_rtol``.
 
     Equal arguments give the same (cached) :class:`Solver`, so jitted functions that
     take it as a static argument compile once.
     """
+    feasibility_steps = max_steps if feasibility_steps is None else feasibility_steps
     for name, value, least in (
-        ("max_steps", max_steps, 0), ("linesearch_steps", linesearch_steps, 0), ("memory_size", memory_size, 1), ("patience", patience, 1)
+        ("max_steps", max_steps, 0), ("feasibility_steps", feasibility_steps, 0), ("linesearch_steps", linesearch_steps, 0), ("memory_size", memory_size, 1), ("patience", patience, 1),
+        ("feasibility_window", feasibility_window, 1),
     ):
         if int(value) != value or value < least:
             raise ValueError(f"{name}: expected an integer >= {least}, got {value!r}")
@@ -255,6 +271,7 @@ def make_solver(
             refresh=jnp.zeros((), bool),
             scale=jnp.ones((), value.dtype),
             stall=zero,
+            anchor=value,
             best_params=params,
             best_phase=phase,
             best_value=value,
@@ -307,7 +324,12 @@ def make_solver(
 
         better = (new_phase > state.best_phase) | ((new_phase == state.best_phase) & (value < state.best_value))
         better = better & accept
-        done = (stall >= patience) | (scale < 1e-8)
+        # Feasibility phase: stop after its step budget, or when the penalty stalls
+        # (fell by less than feasibility_rtol over the last window).
+        window_end = (state.step + 1) % feasibility_window == 0
+        stalled = window_end & (state.anchor - value <= feasibility_rtol * state.anchor)
+        hopeless = (new_phase == 0) & ((state.step + 1 >= feasibility_steps) | stalled)
+        done = (stall >= patience) | (scale < 1e-8) | hopeless
         return SolveState(
             params=params,
             opt_state=opt_state,
@@ -319,6 +341,7 @@ def make_solver(
             refresh=enter,
             scale=scale,
             stall=jnp.where(enter, 0, stall),
+            anchor=jnp.where(window_end, value, state.anchor),
             best_params=_select(better, params, state.best_params),
             best_phase=jnp.where(better, new_phase, state.best_phase),
             best_value=jnp.where(better, value, state.best_value),
@@ -328,28 +351,35 @@ def make_solver(
     return Solver(init=init, step=step, max_steps=int(max_steps))
 
 
-def default_solver() -> Solver:
-    """The solver :func:`solve` uses when none is given: L-BFGS, 100 steps, no line search (``make_solver("lbfgs", 100, linesearch_steps=0)``).
+# The default stopping rules (docs/optimize.md, "Solver settings"): a feasibility
+# phase that fell by less than 0.1 % over 10 steps stops; the barrier phase has
+# converged when the loss changes by less than 1e-6 (relative) over 5 steps.
+_DEFAULT_STOPPING = dict(linesearch_steps=0, rtol=1e-6, feasibility_rtol=1e-3, feasibility_window=10)
 
+
+def default_solver() -> Solver:
+    """The solver :func:`solve` uses when none is given: L-BFGS, 100 steps, no line search.
+
+    ``make_solver("lbfgs", 100, linesearch_steps=0, rtol=1e-6, feasibility_rtol=1e-3)``.
     A whole L-BFGS step is accepted only if it lowers the loss, else retried at half
     the scale on the next step: one ``value_and_grad`` per step. Under ``vmap`` a zoom
     line search costs every lane what the slowest lane's costs; without it a step
-    costs one evaluation. Against the previous default (40 steps, line searches of
-    up to 5 evaluations) it measured 9.9 against 46.1 ms per problem in a batch, with
-    the same results on the benchmark's sample (docs/optimize.md).
+    costs one evaluation. A start whose feasibility penalty stalls (less than 0.1 %
+    lower over 10 steps) stops there, and the barrier phase stops at a relative
+    change of 1e-6: on the benchmark's problems these stop most solves within 40
+    steps, which :func:`optimize.search_batch`'s lane schedule turns into time
+    (docs/optimize.md).
     """
-    return make_solver("lbfgs", max_steps=100, linesearch_steps=0)
+    return make_solver("lbfgs", max_steps=100, **_DEFAULT_STOPPING)
 
 
 def fast_solver() -> Solver:
-    """A cheaper option: L-BFGS, 40 steps, no line search (``make_solver("lbfgs", 40, linesearch_steps=0)``).
+    """A cheaper option: :func:`default_solver` with 40 steps.
 
-    Measured 6.4 ms per problem in a batch and 11.9 ms alone, against 9.9 and 22.6 ms
-    for :func:`default_solver`; on the planar benchmark it made every score positive
-    on 229 problems of 1000 where the default did on 233, and it converges less often
-    within its steps (docs/optimize.md).
+    Fewer problems reach every score positive within 40 steps and fewer solves
+    converge (docs/optimize.md, "Solver settings").
     """
-    return make_solver("lbfgs", max_steps=40, linesearch_steps=0)
+    return make_solver("lbfgs", max_steps=40, **_DEFAULT_STOPPING)
 
 
 def _raise_if_failed(status: np.ndarray) -> None:
@@ -411,6 +441,12 @@ def run_stage(solver: Solver, problem: ActionProblem, params: ActionParams, weig
     return jax.lax.while_loop(cond, body, solver.init(params, problem, weights))
 
 
+def solution_of(state: SolveState, problem: ActionProblem, weights: Weights) -> Solution:
+    """The :class:`Solution` of a final loop state: :func:`finish` of its best point."""
+    converged = state.done & (state.best_phase == 1)
+    return finish(state.best_params, problem, weights, state.step, converged)
+
+
 def solve(
     problem: ActionProblem,
     init_params: ActionParams,
@@ -443,9 +479,7 @@ def solve(
       (True, True)
     """
     solver = default_solver() if solver is None else solver
-    state = run_stage(solver, problem, init_params, weights)
-    converged = state.done & (state.best_phase == 1)
-    solution = finish(state.best_params, problem, weights, state.step, converged)
+    solution = solution_of(run_stage(solver, problem, init_params, weights), problem, weights)
     if throw:
         jax.debug.callback(_raise_if_failed, solution.status)
     return solution

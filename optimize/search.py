@@ -37,7 +37,8 @@ from jaxscore._batch import sharded_map
 
 from ._frames import ActionParams, params_from_action, params_to_action, random_params
 from ._objective import Weights, crash_surrogate
-from ._solve import RESULTS, Solution, Solver, default_solver, finish, solve
+from ._lanes import solve_lanes
+from ._solve import RESULTS, Solution, Solver, default_solver, finish, solution_of, solve
 from .baselines import ochs
 from .force import force_command
 from .goal import ActionProblem
@@ -143,6 +144,13 @@ def search(
     solver = default_solver() if solver is None else solver
     starts = initial_params(problem, key, restarts, from_ochs)
     solutions = jax.vmap(lambda p: solve(problem, p, weights, solver))(starts)
+    return best_of(problem, starts, solutions, weights, from_ochs, infeasible_rank)
+
+
+def best_of(
+    problem: ActionProblem, starts: ActionParams, solutions: Solution, weights: Weights, from_ochs: bool, infeasible_rank: str
+) -> Solution:
+    """The best of the solves of ``starts`` (and, with ``from_ochs``, of the OCHS start itself)."""
     if from_ochs and problem.n_av > 0:
         first = jax.tree.map(lambda x: x[0], starts)
         zero = jnp.zeros((), jnp.int32)
@@ -165,6 +173,28 @@ def _search_one(restarts: int, weights: Weights, solver: Solver, from_ochs: bool
     return lambda problem, key: search(problem, key, restarts, weights, solver, from_ochs, infeasible_rank)
 
 
+@functools.partial(jax.jit, static_argnames=("restarts", "from_ochs"))
+def _batch_starts(problems: ActionProblem, keys: Array, restarts: int, from_ochs: bool) -> ActionParams:
+    return jax.vmap(lambda p, k: initial_params(p, k, restarts, from_ochs))(problems, keys)
+
+
+@functools.partial(jax.jit, static_argnames=("from_ochs", "infeasible_rank"))
+def _best_of_lanes(
+    problems: ActionProblem, starts: ActionParams, states: Any, weights: Weights, from_ochs: bool, infeasible_rank: str
+) -> Solution:
+    count, restarts = jax.tree.leaves(starts)[0].shape[:2]
+    states = jax.tree.map(lambda x: x.reshape((count, restarts) + x.shape[1:]), states)
+
+    def one(problem: ActionProblem, problem_starts: ActionParams, problem_states: Any) -> Solution:
+        solutions = jax.vmap(lambda state: solution_of(state, problem, weights))(problem_states)
+        return best_of(problem, problem_starts, solutions, weights, from_ochs, infeasible_rank)
+
+    return jax.vmap(one)(problems, starts, states)
+
+
+SCHEDULES = ("lanes", "chunks")
+
+
 def search_batch(
     problems: ActionProblem,
     key: Array,
@@ -176,26 +206,47 @@ def search_batch(
     chunk_size: int = 256,
     progress: bool | None = None,
     mesh: Any = None,
+    schedule: str = "lanes",
 ) -> Solution:
     """:func:`search` over a batch of problems (leaves stacked on axis 0).
 
-    Chunks of ``chunk_size`` systems go through one compiled ``jit(vmap(search))``
-    (the last chunk is padded by repeating a problem, so it reuses the compilation);
-    ``progress`` shows a tqdm bar on stderr (default: when there is more than one chunk).
-    With ``mesh`` (a ``jax.sharding.Mesh`` with a ``"batch"`` axis, e.g.
-    ``jaxscore._batch.default_mesh()``) each chunk is sharded over its devices with
-    :func:`jaxscore.sharded_map`.
+    Two schedules, with the same results (each restart takes the same steps):
+
+    * ``"lanes"`` (default): every ``(problem, restart)`` pair is a lane of
+      :func:`optimize._lanes.solve_lanes`, ``chunk_size * restarts`` of them stepped
+      at once; a finished lane's slot goes to the next one waiting, so the batch
+      doesn't wait for its slowest solve. The starts (OCHS, force QPs) and the final
+      exact scoring are one compiled call each over the whole batch.
+    * ``"chunks"``: chunks of ``chunk_size`` problems through one compiled
+      ``jit(vmap(search))`` each (the last chunk padded by repeating a problem, so it
+      reuses the compilation); with ``mesh`` (a ``jax.sharding.Mesh`` with a
+      ``"batch"`` axis, e.g. ``jaxscore._batch.default_mesh()``) each chunk is
+      sharded over its devices with :func:`jaxscore.sharded_map`. ``mesh`` implies
+      this schedule.
+
+    ``progress`` shows a tqdm bar on stderr (default: when more than ``chunk_size``
+    problems).
 
     Returns:
       The per-problem best :class:`Solution`, leaves stacked on axis 0.
     """
+    if schedule not in SCHEDULES:
+        raise ValueError(f"schedule: expected one of {SCHEDULES}, got {schedule!r}")
+    if infeasible_rank not in INFEASIBLE_RANKS:
+        raise ValueError(f"infeasible_rank: expected one of {INFEASIBLE_RANKS}, got {infeasible_rank!r}")
     solver = default_solver() if solver is None else solver
     count = int(jax.tree.leaves(problems)[0].shape[0])
     keys = jax.random.split(key, count)
     size = max(1, min(chunk_size, count))
-    chunks = range(0, count, size)
     if progress is None:
-        progress = len(chunks) > 1
+        progress = count > size
+    if schedule == "lanes" and mesh is None:
+        starts = _batch_starts(problems, keys, restarts, from_ochs)
+        lanes = jax.tree.map(lambda x: x.reshape((count * restarts,) + x.shape[2:]), starts)
+        lane_problem = jnp.repeat(jnp.arange(count, dtype=jnp.int32), restarts)
+        states = solve_lanes(problems, lane_problem, lanes, weights, solver, width=size * restarts, progress=progress)
+        return _best_of_lanes(problems, starts, states, weights, from_ochs, infeasible_rank)
+    chunks = range(0, count, size)
     if progress:
         from tqdm import tqdm
 

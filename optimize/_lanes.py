@@ -1,0 +1,132 @@
+"""Many solves at once without waiting for the slowest: a fixed-width pool of lanes.
+
+``jax.vmap`` of a ``while_loop`` runs every lane until the last one is done, so a
+batch of solves costs its slowest solve times the batch size. On the benchmark's
+problems most solves stop early (a start that can't reach every score positive
+stops when its feasibility penalty stalls; a feasible one when it converges), while a
+few use every step: ``vmap(search)`` spent 100 steps on each of them.
+
+Here each ``(problem, start)`` pair is a *lane*. A compiled ``advance`` runs
+``segment`` solver steps on ``width`` slots at once (``vmap`` of a ``fori_loop``; a
+finished lane is left unchanged, as ``vmap(while_loop)`` does); between segments the
+host hands each finished slot the next waiting lane. The lane pool is on the device
+and updated in place (donated), so a segment only gathers and scatters its slots.
+When fewer lanes are left than slots, the width halves (one more compilation per
+width, down to ``min_width``).
+
+Every lane goes through exactly the steps :func:`optimize._solve.run_stage` would
+give it, so the results are those of ``vmap(solve)``.
+"""
+
+from __future__ import annotations
+
+import functools
+import sys
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Int
+
+from ._frames import ActionParams
+from ._objective import Weights
+from ._solve import SolveState, Solver, _select
+from .goal import ActionProblem
+
+
+def _take(tree: Any, index: Array) -> Any:
+    return jax.tree.map(lambda x: x[index], tree)
+
+
+@functools.partial(jax.jit, static_argnames=("solver",))
+def _init_lanes(problems: ActionProblem, lane_problem: Array, starts: ActionParams, weights: Weights, solver: Solver) -> SolveState:
+    return jax.vmap(lambda index, start: solver.init(start, _take(problems, index), weights))(lane_problem, starts)
+
+
+def _finished(states: SolveState, solver: Solver) -> Array:
+    return states.done | (states.step >= solver.max_steps)
+
+
+@functools.partial(jax.jit, static_argnames=("solver", "segment"), donate_argnums=(0,))
+def _advance(
+    states: SolveState, slots: Array, problems: ActionProblem, lane_problem: Array, weights: Weights, solver: Solver, segment: int
+) -> tuple[SolveState, Array]:
+    """``segment`` steps of the lanes in ``slots``; returns the pool and their finished flags."""
+
+    def run(state: SolveState, problem: ActionProblem) -> SolveState:
+        def body(_: Any, current: SolveState) -> SolveState:
+            active = (current.step < solver.max_steps) & ~current.done
+            return _select(active, solver.step(current, problem, weights), current)
+
+        return jax.lax.fori_loop(0, segment, body, state)
+
+    advanced = jax.vmap(run)(_take(states, slots), _take(problems, lane_problem[slots]))
+    states = jax.tree.map(lambda pool, new: pool.at[slots].set(new), states, advanced)
+    return states, _finished(advanced, solver)
+
+
+def solve_lanes(
+    problems: ActionProblem,
+    lane_problem: Int[Array, " L"],
+    starts: ActionParams,
+    weights: Weights,
+    solver: Solver,
+    width: int = 256,
+    segment: int = 5,
+    min_width: int = 16,
+    progress: bool = False,
+) -> SolveState:
+    """Final :class:`SolveState` of every lane (leaves stacked on axis 0, lane order).
+
+    Args:
+      problems: problems, leaves stacked on axis 0.
+      lane_problem: ``(L,)`` the problem index of each lane.
+      starts: ``(L, ...)`` the start of each lane.
+      weights: objective weights (shared).
+      solver: a :func:`optimize.make_solver` result.
+      width: lanes stepped at once (the compiled batch).
+      segment: steps between refills (the host reads the finished flags after each).
+      min_width: the smallest width the pool shrinks to as it drains.
+      progress: a tqdm bar of finished lanes on stderr.
+    """
+    lane_problem = jnp.asarray(lane_problem, jnp.int32)
+    count = int(lane_problem.shape[0])
+    states = _init_lanes(problems, lane_problem, starts, weights, solver)
+    done = np.array(_finished(states, solver))  # a writable copy
+    waiting = [int(i) for i in np.flatnonzero(~done)]
+    width = max(1, min(width, len(waiting))) if waiting else 0
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=count, initial=count - len(waiting), file=sys.stderr, desc="optimize", unit="lane")
+    # Slot -> lane; a slot without a waiting lane repeats a finished one (a no-op).
+    slots = waiting[:width]
+    waiting = waiting[width:]
+    running = len(slots)
+    while running:
+        slots_array = jnp.asarray(slots, jnp.int32)
+        states, finished = _advance(states, slots_array, problems, lane_problem, weights, solver, segment)
+        finished = np.asarray(finished)
+        running = 0
+        for slot, lane_done in enumerate(finished):
+            if lane_done:
+                if bar is not None and not done[slots[slot]]:
+                    bar.update(1)
+                done[slots[slot]] = True
+                if waiting:
+                    slots[slot] = waiting.pop(0)
+                    running += 1
+            else:
+                running += 1
+        if not waiting and running and running <= width // 2 and width // 2 >= min_width:
+            # Drain: keep the running lanes, in half the slots.
+            live = [lane for lane in slots if not done[lane]]
+            width //= 2
+            while width // 2 >= max(min_width, len(live)):
+                width //= 2
+            slots = live + [live[0]] * (width - len(live))
+    if bar is not None:
+        bar.close()
+    return states

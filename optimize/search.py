@@ -2,9 +2,11 @@
 
 Restart 0 starts from the OCHS action (:func:`optimize.baselines.ochs`, its force
 command included) when ``from_ochs`` is set, the others from uniformly random
-frames with their force command from :func:`optimize.force.force_command`
-(least-norm ``b_D`` meeting the guards, within the budget). All restarts are solved with ``jax.vmap`` of
-:func:`optimize.solve` and the best is kept: feasible (all scores positive, goal
+frames with ``b_D = 0``: the feasibility phase finds their forces. (A QP force
+command per random start, :func:`optimize.force.force_command`, cost 0.75 ms per
+problem of four restarts on planar one-finger problems and 3 ms on three-finger
+ones, and changed no result there: docs/optimize.md.) All restarts are solved with
+``jax.vmap`` of :func:`optimize.solve` and the best is kept: feasible (all scores positive, goal
 realized) before infeasible, then the highest objective ``J`` (with the exact
 ``S_crash`` in place of its surrogate, so restarts are ranked by the scores they
 report).
@@ -35,12 +37,11 @@ from jaxtyping import Array
 
 from jaxscore._batch import sharded_map
 
-from ._frames import ActionParams, params_from_action, params_to_action, random_params
+from ._frames import ActionParams, params_from_action, random_params
 from ._objective import Weights, crash_surrogate
 from ._lanes import solve_lanes
 from ._solve import RESULTS, Solution, Solver, default_solver, finish, solution_of, solve
 from .baselines import ochs
-from .force import force_command
 from .goal import ActionProblem
 
 
@@ -56,25 +57,15 @@ def _inside_budget(b_D: Array, problem: ActionProblem) -> Array:
     return jnp.clip(b_D, -0.99 * max_force, 0.99 * max_force)
 
 
-def _with_qp_force(params: ActionParams, problem: ActionProblem) -> ActionParams:
-    """Replace the start's force command by the least-norm guard-meeting one."""
-    if problem.n_af == 0:
-        return params
-    action = params_to_action(params, problem)
-    command = force_command(problem.system, action, min_normal_force=problem.min_normal_force, max_force=_budget(problem))
-    b_D = _inside_budget(command.b_D, problem)
-    return params._replace(force=params_from_action(problem, dataclasses.replace(action, b_D=b_D)).force)
-
-
 def initial_params(problem: ActionProblem, key: Array, restarts: int, from_ochs: bool = True) -> ActionParams:
     """``restarts`` starts (leaves stacked on axis 0): OCHS first if ``from_ochs``.
 
     The OCHS start is OCHS's whole action, its own force command included, so it
-    is all-positive exactly where OCHS's action is; the others get the QP force
-    command of their random frame.
+    is all-positive exactly where OCHS's action is; the others are random frames
+    with ``b_D = 0``.
     """
     keys = jax.random.split(key, restarts)
-    starts = jax.vmap(lambda k: _with_qp_force(random_params(problem, k), problem))(keys)
+    starts = jax.vmap(lambda k: random_params(problem, k))(keys)
     if from_ochs and problem.n_av > 0:
         baseline = ochs(problem).action
         baseline = dataclasses.replace(baseline, b_D=_inside_budget(baseline.b_D, problem))

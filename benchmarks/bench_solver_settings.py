@@ -2,8 +2,9 @@
 
 Not a test. One process, one batch of random planar problems after ICRA 2021 Table I
 (:mod:`optimize.random_problems`, one shape group), ``optimize.search`` with the same
-restarts and weights as ``bench_optimize.py``; each setting is compiled ahead of time
-and timed on the whole batch (amortized) and on one problem. Quality is compared
+restarts and weights as ``bench_optimize.py``; each setting is compiled (ahead of
+time, or by a first call for ``search_batch``'s lane schedule) and timed on the
+whole batch (amortized) and on one problem. Quality is compared
 per problem with the first setting's S_crash.
 
 Usage::
@@ -30,9 +31,9 @@ import numpy as np  # noqa: E402
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from optimize._objective import Weights  # noqa: E402
-from optimize._solve import RESULTS, make_solver  # noqa: E402
+from optimize._solve import RESULTS, default_solver, fast_solver, make_solver  # noqa: E402
 from optimize.random_problems import batch_problems, random_problem  # noqa: E402
-from optimize.search import search  # noqa: E402
+from optimize.search import search, search_batch  # noqa: E402
 from _results import write_results  # noqa: E402  (benchmarks/_results.py, beside this script)
 
 WEIGHTS = Weights(crash=1.0, engage=0.0, stick=0.0, slide=0.0, barrier=1e-5)
@@ -52,6 +53,14 @@ SETTINGS = {
     # Fewer restarts (OCHS plus one random start; OCHS alone) and steps: toward the 1 ms target.
     "adam_25_lr0.1_restarts2": dict(method="adam", max_steps=25, learning_rate=0.1, restarts=2),
     "adam_15_lr0.1_restarts1": dict(method="adam", max_steps=15, learning_rate=0.1, restarts=1),
+    # The lane schedule (optimize.search_batch) and the stopping rules, side by side:
+    # the solver of the row above "(default)" before the stopping rules, by chunks and
+    # by lanes, then the new default and fast_solver() by lanes.
+    "lbfgs_100_ls0_rtol1e-8 (chunks)": dict(method="lbfgs", max_steps=100, linesearch_steps=0, rtol=1e-8),
+    "lbfgs_100_ls0_rtol1e-8 (lanes)": dict(method="lbfgs", max_steps=100, linesearch_steps=0, rtol=1e-8, schedule="lanes"),
+    "default_solver() (lanes)": dict(solver="default", schedule="lanes"),
+    "default_solver() (chunks)": dict(solver="default"),
+    "fast_solver() (lanes)": dict(solver="fast", schedule="lanes"),
 }
 
 
@@ -79,18 +88,25 @@ def main(argv: list[str] | None = None) -> int:
     for name in args.settings.split(","):
         setting = dict(SETTINGS[name])
         restarts = setting.pop("restarts", args.restarts)
-        solver = make_solver(**setting)
+        schedule = setting.pop("schedule", "chunks")
+        named = setting.pop("solver", None)
+        solver = {"default": default_solver, "fast": fast_solver}[named]() if named else make_solver(**setting)
 
         def run(p, k, solver=solver, restarts=restarts):  # noqa: ANN001, ANN202
             best = jax.vmap(lambda q, kk: search(q, kk, restarts, WEIGHTS, solver))(p, k)
             return best.scores.crash, best.status, best.steps
 
         start = time.perf_counter()
-        compiled = jax.jit(run).lower(batch, keys).compile()
         one = jax.tree.map(lambda x: x[:1], batch)
         compiled_one = jax.jit(run).lower(one, keys[:1]).compile()
-        compile_s = time.perf_counter() - start
+        if schedule == "lanes":  # search_batch: not one jitted function; the first call compiles
+            def compiled(p, k, solver=solver, restarts=restarts):  # noqa: ANN001, ANN202
+                best = search_batch(p, jax.random.key(0), restarts, WEIGHTS, solver, chunk_size=args.count, progress=False)
+                return best.scores.crash, best.status, best.steps
+        else:
+            compiled = jax.jit(run).lower(batch, keys).compile()
         jax.block_until_ready(compiled(batch, keys))
+        compile_s = time.perf_counter() - start
         batch_s = []
         for _ in range(2):
             start = time.perf_counter()

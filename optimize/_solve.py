@@ -190,6 +190,7 @@ def make_solver(
     linesearch_steps: int = 20,
     feasibility_steps: int | None = None,
     feasibility_rtol: float = 0.0,
+    frozen_feasibility_rtol: float = 0.0,
     feasibility_window: int = 10,
 ) -> Solver:
     """A :class:`Solver`.
@@ -215,7 +216,10 @@ def make_solver(
         would spend every remaining step on a penalty that no longer reaches zero.
       feasibility_rtol: a solve in the feasibility phase also stops when its penalty
         fell by less than this fraction over the last ``feasibility_window`` steps
-        (``0``: only when it did not fall at all, every step of the window rejected).
+        (``0``: only when it did not fall at all, every step of the window rejected),
+        from the second window on.
+      frozen_feasibility_rtol: the same bar while the velocity command is frozen
+        (velocity scores positive: only the forces move, as from an OCHS start).
       feasibility_window: see ``feasibility_rtol``.
 
     Equal arguments give the same (cached) :class:`Solver`, so jitted functions that
@@ -325,9 +329,13 @@ def make_solver(
         better = (new_phase > state.best_phase) | ((new_phase == state.best_phase) & (value < state.best_value))
         better = better & accept
         # Feasibility phase: stop after its step budget, or when the penalty stalls
-        # (fell by less than feasibility_rtol over the last window).
-        window_end = (state.step + 1) % feasibility_window == 0
-        stalled = window_end & (state.anchor - value <= feasibility_rtol * state.anchor)
+        # (fell by less than feasibility_rtol over a window, from the second window
+        # on). While the velocity command is frozen the bar is frozen_feasibility_rtol:
+        # fixing the forces of a start whose velocity scores are positive (an OCHS
+        # start) can be slow but is worth finishing, as it keeps that start's S_crash.
+        window_end = ((state.step + 1) % feasibility_window == 0) & (state.step + 1 > feasibility_window)
+        bar = jnp.where(freeze, frozen_feasibility_rtol, feasibility_rtol)
+        stalled = window_end & (state.anchor - value <= bar * state.anchor)
         hopeless = (new_phase == 0) & ((state.step + 1 >= feasibility_steps) | stalled)
         done = (stall >= patience) | (scale < 1e-8) | hopeless
         return SolveState(
@@ -341,7 +349,7 @@ def make_solver(
             refresh=enter,
             scale=scale,
             stall=jnp.where(enter, 0, stall),
-            anchor=jnp.where(window_end, value, state.anchor),
+            anchor=jnp.where((state.step + 1) % feasibility_window == 0, value, state.anchor),
             best_params=_select(better, params, state.best_params),
             best_phase=jnp.where(better, new_phase, state.best_phase),
             best_value=jnp.where(better, value, state.best_value),
@@ -351,21 +359,23 @@ def make_solver(
     return Solver(init=init, step=step, max_steps=int(max_steps))
 
 
-# The default stopping rules (docs/optimize.md, "Solver settings"): a feasibility
-# phase that fell by less than 0.1 % over 10 steps stops; the barrier phase has
+# The default stopping rules (docs/optimize.md, "Stopping"): a feasibility phase
+# that fell by less than 0.1 % over 10 steps stops (1e-5 while only its forces
+# move); the barrier phase has
 # converged when the loss changes by less than 1e-6 (relative) over 5 steps.
-_DEFAULT_STOPPING = dict(linesearch_steps=0, rtol=1e-6, feasibility_rtol=1e-3, feasibility_window=10)
+_DEFAULT_STOPPING = dict(linesearch_steps=0, rtol=1e-6, feasibility_rtol=1e-3, frozen_feasibility_rtol=1e-5, feasibility_window=10)
 
 
 def default_solver() -> Solver:
     """The solver :func:`solve` uses when none is given: L-BFGS, 100 steps, no line search.
 
-    ``make_solver("lbfgs", 100, linesearch_steps=0, rtol=1e-6, feasibility_rtol=1e-3)``.
+    ``make_solver("lbfgs", 100, linesearch_steps=0, rtol=1e-6, feasibility_rtol=1e-3,
+    frozen_feasibility_rtol=1e-5)``.
     A whole L-BFGS step is accepted only if it lowers the loss, else retried at half
     the scale on the next step: one ``value_and_grad`` per step. Under ``vmap`` a zoom
     line search costs every lane what the slowest lane's costs; without it a step
     costs one evaluation. A start whose feasibility penalty stalls (less than 0.1 %
-    lower over 10 steps) stops there, and the barrier phase stops at a relative
+    lower over 10 steps; 1e-5 while only its forces move) stops there, and the barrier phase stops at a relative
     change of 1e-6: on the benchmark's problems these stop most solves within 40
     steps, which :func:`optimize.search_batch`'s lane schedule turns into time
     (docs/optimize.md).

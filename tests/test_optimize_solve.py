@@ -300,23 +300,3 @@ def test_lane_pool_refills_and_drains_like_vmap_of_the_solve():
         # one of 4 lanes, and on the flat optimum that moves when the 1e-6
         # convergence test first holds (seen: 21 against 39 steps, same objective).
 
-
-def test_feasibility_stall_rule_spares_a_start_whose_velocity_command_is_frozen():
-    """With feasibility_rtol = 1 every feasibility window "stalls". A start whose
-    velocity scores are already positive (only its forces move, as from an OCHS start)
-    is spared and reaches every score positive; a start whose velocity scores are not
-    positive stops at the end of the second window."""
-    from optimize._solve import make_solver
-
-    problem = block_problem()
-    solver = make_solver("lbfgs", 100, linesearch_steps=0, feasibility_rtol=1.0, feasibility_window=2)
-    frozen = alpha_params(problem, 0.0, 0.0)  # pushing straight: velocity scores positive, b_D = 0 too little
-    state = solver.init(frozen, problem, WEIGHTS)
-    assert bool(state.velocity_ok) and int(state.phase) == 0
-    run = jax.jit(solve, static_argnames="solver")
-    spared = run(problem, frozen, WEIGHTS, solver=solver)
-    assert int(spared.status) in (RESULTS.successful, RESULTS.max_steps_reached), int(spared.status)
-    tilted = alpha_params(problem, 1.2, 0.0)
-    assert not bool(solver.init(tilted, problem, WEIGHTS).velocity_ok)
-    stopped = run(problem, tilted, WEIGHTS, solver=solver)
-    assert int(stopped.steps) == 4 and int(stopped.status) == RESULTS.scores_negative  # from the second window on

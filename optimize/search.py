@@ -1,4 +1,4 @@
-"""Batch action search: K restarts x B systems in one jitted call, best per system.
+"""Batch action search: K restarts x B systems, best per system.
 
 Restart 0 starts from the OCHS action (:func:`optimize.baselines.ochs`, its force
 command included) when ``from_ochs`` is set, the others from uniformly random

@@ -56,8 +56,7 @@ def _advance(
 
     def run(state: SolveState, problem: ActionProblem) -> SolveState:
         def body(_: Any, current: SolveState) -> SolveState:
-            active = (current.step < solver.max_steps) & ~current.done
-            return _select(active, solver.step(current, problem, weights), current)
+            return _select(~_finished(current, solver), solver.step(current, problem, weights), current)
 
         return jax.lax.fori_loop(0, segment, body, state)
 
@@ -126,7 +125,8 @@ def solve_lanes(
             width //= 2
             while width // 2 >= max(min_width, len(live)):
                 width //= 2
-            slots = live + [live[0]] * (width - len(live))
+            filler = int(np.flatnonzero(done)[0])  # a finished lane: stepping it is a no-op
+            slots = live + [filler] * (width - len(live))
     if bar is not None:
         bar.close()
     return states

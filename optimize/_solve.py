@@ -333,7 +333,8 @@ def make_solver(
         # on). While the velocity command is frozen the bar is frozen_feasibility_rtol:
         # fixing the forces of a start whose velocity scores are positive (an OCHS
         # start) can be slow but is worth finishing, as it keeps that start's S_crash.
-        window_end = ((state.step + 1) % feasibility_window == 0) & (state.step + 1 > feasibility_window)
+        boundary = (state.step + 1) % feasibility_window == 0
+        window_end = boundary & (state.step + 1 > feasibility_window)
         bar = jnp.where(freeze, frozen_feasibility_rtol, feasibility_rtol)
         stalled = window_end & (state.anchor - value <= bar * state.anchor)
         hopeless = (new_phase == 0) & ((state.step + 1 >= feasibility_steps) | stalled)
@@ -349,7 +350,7 @@ def make_solver(
             refresh=enter,
             scale=scale,
             stall=jnp.where(enter, 0, stall),
-            anchor=jnp.where((state.step + 1) % feasibility_window == 0, value, state.anchor),
+            anchor=jnp.where(boundary, value, state.anchor),
             best_params=_select(better, params, state.best_params),
             best_phase=jnp.where(better, new_phase, state.best_phase),
             best_value=jnp.where(better, value, state.best_value),
@@ -361,8 +362,8 @@ def make_solver(
 
 # The default stopping rules (docs/optimize.md, "Stopping"): a feasibility phase
 # that fell by less than 0.1 % over 10 steps stops (1e-5 while only its forces
-# move); the barrier phase has
-# converged when the loss changes by less than 1e-6 (relative) over 5 steps.
+# move); the barrier phase has converged when the loss changes by less than 1e-6
+# (relative) over 5 steps.
 _DEFAULT_STOPPING = dict(linesearch_steps=0, rtol=1e-6, feasibility_rtol=1e-3, frozen_feasibility_rtol=1e-5, feasibility_window=10)
 
 
@@ -375,9 +376,9 @@ def default_solver() -> Solver:
     the scale on the next step: one ``value_and_grad`` per step. Under ``vmap`` a zoom
     line search costs every lane what the slowest lane's costs; without it a step
     costs one evaluation. A start whose feasibility penalty stalls (less than 0.1 %
-    lower over 10 steps; 1e-5 while only its forces move) stops there, and the barrier phase stops at a relative
-    change of 1e-6: on the benchmark's problems these stop most solves within 40
-    steps, which :func:`optimize.search_batch`'s lane schedule turns into time
+    lower over 10 steps; 1e-5 while only its forces move) stops there, and the
+    barrier phase stops at a relative change of 1e-6: on the benchmark's problems
+    these stop most solves within 40 steps, which :func:`optimize.search_batch`'s lane schedule turns into time
     (docs/optimize.md).
     """
     return make_solver("lbfgs", max_steps=100, **_DEFAULT_STOPPING)

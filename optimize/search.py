@@ -206,8 +206,9 @@ def search_batch(
     * ``"lanes"`` (default): every ``(problem, restart)`` pair is a lane of
       :func:`optimize._lanes.solve_lanes`, ``chunk_size * restarts`` of them stepped
       at once; a finished lane's slot goes to the next one waiting, so the batch
-      doesn't wait for its slowest solve. The starts (OCHS, force QPs) and the final
-      exact scoring are one compiled call each over the whole batch.
+      doesn't wait for its slowest solve. The starts (OCHS with its force QP, random
+      frames) and the final exact scoring are one compiled call each over the whole
+      batch.
     * ``"chunks"``: chunks of ``chunk_size`` problems through one compiled
       ``jit(vmap(search))`` each (the last chunk padded by repeating a problem, so it
       reuses the compilation); with ``mesh`` (a ``jax.sharding.Mesh`` with a

@@ -6,7 +6,8 @@ a random feasible goal; weight along -y / -z), fixed seed. Every method gets the
 same force budget and minimum normal force. Problems are grouped by shape ``(d,
 n_fingers, n_av)``; per group, the baselines are one compiled ``jit(vmap(...))``
 each (compiled ahead of time) and ours is ``optimize.search_batch`` (its lane
-schedule), called once to compile and then timed; timings exclude compilation.
+schedule, or ``--schedule chunks``), called once to compile and then timed; timings
+exclude compilation.
 
 Reported per method and dimension: S_crash, min S_slide, min S_engage, min S_stick
 of the returned action (medians), the share of problems with every score positive,
@@ -96,8 +97,9 @@ def run_group(problems: list, args: argparse.Namespace, single: bool) -> dict:
         best = jax.vmap(lambda q, kk: search(q, kk, restarts, WEIGHTS, solver, infeasible_rank=rank))(p, k)
         return best.scores, best.status, best.goal_included
 
-    def ours_batch(p, key):  # noqa: ANN001, ANN202  (the batch: search_batch's lane schedule)
-        best = search_batch(p, key, restarts, WEIGHTS, solver, infeasible_rank=rank, chunk_size=count, progress=False)
+    def ours_batch(p, key):  # noqa: ANN001, ANN202  (the batch: search_batch, --schedule)
+        best = search_batch(p, key, restarts, WEIGHTS, solver, infeasible_rank=rank, chunk_size=count, progress=False,
+                            schedule=args.schedule)
         return jax.block_until_ready((best.scores, best.status, best.goal_included))
 
     def hs3(p, k):  # noqa: ANN001, ANN202
@@ -175,6 +177,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--adam-steps", type=int, default=100)
     parser.add_argument("--adam-lr", type=float, default=0.1)
     parser.add_argument("--infeasible-rank", choices=("weighted", "fewest_negative"), default="weighted")
+    parser.add_argument("--schedule", choices=("lanes", "chunks"), default="lanes", help="search_batch's schedule")
     parser.add_argument("--only-groups", default=None, help="comma-separated group indices: run these, save each")
     parser.add_argument("--merge", action="store_true", help="summarize the saved groups of --out")
     parser.add_argument("--out", default=None, help="write OUT.json and OUT.txt")

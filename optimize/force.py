@@ -298,7 +298,10 @@ def _normalize(rows: Array, bound: Array, used: Array) -> tuple[Array, Array, Ar
     """
     dtype = rows.dtype
     norms = _linalg.safe_norm(rows)
-    tiny = jnp.finfo(dtype).eps * jnp.maximum(jnp.max(norms), 1.0)
+    # Rows at rounding level (a budget row of a direction the equilibrium fixes,
+    # ``e_k Z`` with ``Z`` a projector) are zero rows: scaled to unit norm, their
+    # bound would dwarf every real one.
+    tiny = jnp.finfo(dtype).eps ** 0.5 * jnp.maximum(jnp.max(norms), 1.0)
     has_row = jnp.logical_and(used, norms > tiny)
     unit_rows = jnp.where(has_row[:, None], rows / jnp.where(has_row, norms, 1.0)[:, None], 0.0)
     unit_bound = jnp.where(has_row, bound / jnp.where(has_row, norms, 1.0), bound)
@@ -438,4 +441,132 @@ def force_command(
         violation=violation,
         status=status,
         contact_force=contact_force_at(b_D),
+    )
+
+
+class ForceMargin(NamedTuple):
+    """Result of :func:`margin_force_command` (a pytree; ``jax.vmap`` stacks every field)."""
+
+    b_D: Float[Array, " n_af"]
+    """Force command maximizing the smallest force-score margin (within the budget)."""
+    margin: Float[Array, ""]
+    """``min(lambda_n,i - n_min, stick_i)`` at ``b_D`` over the constrained contacts,
+    stick measured on the pyramid (a lower bound of eq. 20's), capped at ``max_margin``.
+    Positive: every engaging and sticking score is positive at ``b_D``."""
+    in_equilibrium: Bool[Array, ""]
+    """Whether the force equalities hold exactly at ``b_D``."""
+    contact_force: Float[Array, "l d"]
+    """Least-norm contact forces ``lambda`` at ``b_D``."""
+
+
+def _margin_weights(system: ContactSystem, friction_facets: int, n_rows: int) -> Array:
+    """Per constraint row of :func:`force_constraints`, how much of the row's slack one
+    unit of score margin takes: 1 for the normal rows (``lambda_n - n_min``), ``sqrt(1 +
+    mu^2)`` for the cone facets (eq. 20's ``cos(arctan mu)``), 0 for the budget rows."""
+    l, d, _ = system.jacobian.shape
+    k = 2 if d == 2 else friction_facets
+    dtype = system.jacobian.dtype
+    normal = jnp.ones(l, dtype)
+    cone = jnp.repeat(jnp.sqrt(1.0 + system.mu**2), k)
+    return jnp.concatenate([normal, cone, jnp.zeros(n_rows - l - l * k, dtype)])
+
+
+@functools.partial(jax.jit, static_argnames=("friction_facets",))
+def margin_force_command(
+    system: ContactSystem,
+    action: Action,
+    min_normal_force: ArrayLike = 0.0,
+    friction_facets: int = 8,
+    max_force: ArrayLike | None = None,
+    max_margin: ArrayLike | None = None,
+) -> ForceMargin:
+    """The force command with the largest smallest engaging / sticking margin.
+
+    For fixed ``C``, ``b_C`` and ``D`` the contact forces are affine in ``b_D`` (see
+    :func:`force_response`), each engaging score ``lambda_n,i - n_min`` is linear in
+    it and each sticking score (eq. 20, on the inscribed pyramid: conservative) is
+    concave. So the best force command for "every score positive" is the linear
+    program::
+
+        maximize    t
+        subject to  lambda_n,i - n_min >= t                   active contacts
+                    (mu c lambda_n,i - u_k . lambda_t,i) / sqrt(1 + mu^2) >= t
+                                                              active sticking ones
+                    |b_D|_inf <= f_max,  t <= max_margin,  equilibrium (as force_command)
+
+    solved by qpax with a tiny ``|b_D|^2 + t^2`` regularization (``t`` is optimal to
+    about 1e-6 of the data scale). :func:`force_command` is the least-norm command
+    *meeting* ``n_min`` and the cones, which puts it on their boundary (a margin of
+    0); this one puts it as far inside as the budget allows, which is what the
+    optimizer's starts need.
+
+    Args:
+      system: one contact system (batch with ``jax.vmap``).
+      action: one HFVC action; only ``C``, ``b_C``, ``D`` matter.
+      min_normal_force: ``n_min``, scalar or per contact ``(l,)``.
+      friction_facets: facets of the spatial pyramid (static; planar cones are exact).
+      max_force: optional budget ``|b_D|_inf <= max_force`` (``inf`` entries: none).
+      max_margin: cap on ``t``, so the program stays bounded without a budget
+        (default ``1 + |F| + max n_min``, the objective's force scale).
+
+    Returns:
+      A :class:`ForceMargin`.
+
+    Examples:
+      >>> import jaxscore
+      >>> from optimize.force import margin_force_command
+      >>> system, action = jaxscore.builders.planar_block(alpha=0.0, p_x=0.0)
+      >>> best = margin_force_command(system, action, min_normal_force=1.0, max_force=50.0)
+      >>> bool(best.margin > 0), bool(best.in_equilibrium)
+      (True, True)
+    """
+    l, d, _ = system.jacobian.shape
+    n_af = action.D.shape[0]
+    dtype = system.jacobian.dtype
+    eps = float(jnp.finfo(dtype).eps)
+    constraints = force_constraints(system, action, min_normal_force, friction_facets, max_force)
+    rows, bound, used = constraints.rows, constraints.bound, constraints.used
+    response = constraints.response
+    weight = jnp.where(used, _margin_weights(system, friction_facets, rows.shape[0]), 0.0)
+    if max_margin is None:
+        min_normal = jnp.max(jnp.broadcast_to(jnp.asarray(min_normal_force, dtype), (l,)))
+        max_margin = 1.0 + _linalg.safe_norm(system.external_force) + min_normal
+    cap = jnp.asarray(max_margin, dtype)
+
+    def margin_at(b_D: Array) -> Array:
+        slack = bound - rows @ b_D
+        scored = used & (weight > 0)
+        per_row = jnp.where(scored, slack / jnp.where(scored, weight, 1.0), jnp.inf)
+        return jnp.minimum(jnp.min(per_row), cap)
+
+    offset, basis = response.equilibrium_offset, response.equilibrium_basis
+    if n_af == 0:
+        b_D = jnp.zeros((0,), dtype)
+    else:
+        # Over (w, t): rows (b_p + Z w) + weight t <= bound, t <= cap. Each row is scaled
+        # to unit norm and the data by one scale (as force_command does), which changes
+        # neither the feasible set nor the maximizer.
+        augmented = jnp.concatenate([rows @ basis, weight[:, None]], axis=1)
+        augmented = jnp.concatenate([augmented, jnp.zeros((1, n_af + 1), dtype).at[0, n_af].set(1.0)], axis=0)
+        right = jnp.concatenate([bound - rows @ offset, cap[None]])
+        unit_rows, scaled_bound, scale = _normalize(augmented, right, jnp.concatenate([used, jnp.ones(1, bool)]))
+        reg = _PHASE1_REGULARIZATION
+        x, _ = _qp(
+            reg * jnp.eye(n_af + 1, dtype=dtype), jnp.zeros(n_af + 1, dtype).at[n_af].set(-1.0), unit_rows, scaled_bound
+        )
+        x = jnp.where(jnp.all(jnp.isfinite(x)), x, 0.0)
+        b_D = offset + basis @ (scale * x[:n_af])
+        if max_force is not None:  # interior point rounding: never past the budget
+            budget = jnp.broadcast_to(jnp.asarray(max_force, dtype), (n_af,))
+            b_D = jnp.clip(b_D, -budget, budget)
+
+    matrix, rhs = force_equalities(system, Action(C=action.C, b_C=action.b_C, D=action.D, b_D=b_D))
+    solution = _linalg.pinv(matrix) @ rhs
+    residual = _linalg.safe_norm(matrix @ solution - rhs)
+    in_equilibrium = residual <= eps**0.5 * jnp.maximum(_linalg.safe_norm(rhs), 1.0)
+    return ForceMargin(
+        b_D=b_D,
+        margin=margin_at(b_D),
+        in_equilibrium=in_equilibrium,
+        contact_force=response.lambda_0 + response.gain @ b_D,
     )

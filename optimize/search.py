@@ -37,11 +37,12 @@ from jaxtyping import Array
 
 from jaxscore._batch import sharded_map
 
-from ._frames import ActionParams, params_from_action, random_params
+from ._frames import ActionParams, _force_parameter, params_from_action, params_to_action, random_params
 from ._objective import Weights, crash_surrogate
 from ._lanes import solve_lanes
 from ._solve import RESULTS, Solution, Solver, default_solver, finish, solution_of, solve
 from .baselines import ochs
+from .force import margin_force_command
 from .goal import ActionProblem
 
 
@@ -70,8 +71,23 @@ def initial_params(problem: ActionProblem, key: Array, restarts: int, from_ochs:
         baseline = ochs(problem).action
         baseline = dataclasses.replace(baseline, b_D=_inside_budget(baseline.b_D, problem))
         first = params_from_action(problem, baseline, keys[0])
+        first = _with_margin_force(problem, first)
         starts = jax.tree.map(lambda s, f: s.at[0].set(f), starts, first)
     return starts
+
+
+def _with_margin_force(problem: ActionProblem, params: ActionParams) -> ActionParams:
+    """``params`` with the force command of largest engaging / sticking margin for its
+    velocity command (:func:`optimize.force.margin_force_command`), where that margin
+    is positive; else unchanged. OCHS's own command meets its guards on its own force
+    model, often exactly on a cone's edge (a score of 0 here)."""
+    action = params_to_action(params, problem)
+    limit = problem.force_limit
+    inside = jnp.where(jnp.isfinite(limit), 0.99 * limit, jnp.inf)  # as _inside_budget
+    best = margin_force_command(problem.system, action, problem.min_normal_force, max_force=inside)
+    take = (best.margin > 0) & best.in_equilibrium & jnp.all(jnp.isfinite(best.b_D))
+    b_D = jnp.where(take, best.b_D, action.b_D)
+    return params._replace(force=jnp.where(take, _force_parameter(b_D, problem.force_limit), params.force))
 
 
 INFEASIBLE_RANKS = ("weighted", "fewest_negative")

@@ -14,7 +14,7 @@ import scipy.optimize
 import jaxscore
 import random_systems
 import reference
-from optimize.force import INFEASIBLE, NO_EQUILIBRIUM, SOLVED, ForceCommand, force_command
+from optimize.force import INFEASIBLE, NO_EQUILIBRIUM, SOLVED, ForceCommand, force_command, margin_force_command
 
 MIN_NORMAL = 0.5
 FACETS = 8
@@ -373,3 +373,87 @@ def test_gradient_matches_finite_differences(alpha, max_force):
         fd = (values[k, 0] - values[k, 1]) / (2 * h)
         assert np.isfinite(float(grads[k]))
         np.testing.assert_allclose(float(grads[k]), fd, rtol=1e-4, atol=1e-5)
+
+
+# --- the margin command (margin_force_command) -----------------------------------------
+
+
+def reference_margin_weights(system, action):
+    """Score margin per unit of each :func:`reference_rows` row's slack, in its order:
+    1 for a normal row, ``sqrt(1 + mu^2)`` for a cone row (eq. 20)."""
+    s, _ = reference._as_numpy(system, action)
+    d = s["jacobian"].shape[1]
+    weights = []
+    for i in range(len(s["active"])):
+        if not s["active"][i]:
+            continue
+        weights.append(1.0)
+        if not s["sliding"][i]:
+            weights += [np.sqrt(1.0 + s["mu"][i] ** 2)] * (2 if d == 2 else FACETS)
+    return np.array(weights)
+
+
+def reference_margin(rows, bounds, weights, budget, cap):
+    """``max t`` s.t. ``rows b + weights t <= bounds``, ``|b|_inf <= budget``, ``t <= cap`` (linprog)."""
+    n_af = rows.shape[1]
+    cost = np.zeros(n_af + 1)
+    cost[-1] = -1.0
+    result = scipy.optimize.linprog(
+        cost,
+        A_ub=np.concatenate([rows, weights[:, None]], axis=1),
+        b_ub=bounds,
+        bounds=[(-budget, budget)] * n_af + [(None, cap)],
+        method="highs",
+    )
+    assert result.status == 0, result.message
+    return -result.fun
+
+
+def test_margin_command_matches_scipy_on_random_problems(random_problems):
+    """The 80 random problems, with a budget: our largest margin is linprog's, and our
+    command attains it on the reference forces, inside the budget."""
+    pairs, _ = random_problems
+    systems = random_systems.stack([p[0] for p in pairs])
+    actions = random_systems.stack([p[1] for p in pairs])
+    jax_systems, jax_actions = random_systems.to_jaxscore(systems, actions)
+    budgets = 3.0 * (1.0 + np.linalg.norm(np.asarray(jax_systems.external_force), axis=1))
+    solve = jax.jit(jax.vmap(lambda s, a, f: margin_force_command(s, a, MIN_NORMAL, FACETS, max_force=f)))
+    out = solve(jax_systems, jax_actions, jnp.asarray(budgets))
+    signs = []
+    for k, (system, action) in enumerate(pairs):
+        rows, bounds, _, _ = reference_rows(system, action)
+        weights = reference_margin_weights(system, action)
+        cap = 1.0 + np.linalg.norm(np.asarray(system.external_force)) + MIN_NORMAL
+        want = reference_margin(rows, bounds, weights, budgets[k], cap)
+        b_D = np.asarray(out.b_D[k])
+        tol = 1e-5 * cap
+        assert abs(float(out.margin[k]) - want) <= tol, (k, float(out.margin[k]), want)
+        attained = min(np.min((bounds - rows @ b_D) / weights), cap)
+        assert attained >= want - tol, (k, attained, want)
+        assert np.all(np.abs(b_D) <= budgets[k])
+        assert bool(out.in_equilibrium[k])
+        signs.append(np.sign(want))
+    # Both signs occur (otherwise the comparison would prove little).
+    assert signs.count(1.0) >= 5 and signs.count(-1.0) >= 5, signs
+
+
+def test_margin_command_clears_the_least_norm_boundary():
+    """Pressing the block down: the least-norm command sits on its finger's cone edge or
+    at n_min; the margin command has every engaging / sticking score above n_min by its
+    margin, and a larger margin than the least-norm command."""
+    system, action = jaxscore.builders.planar_block(0.0, 0.0)
+    least_norm = force_command(system, action, min_normal_force=1.0, max_force=50.0)
+    best = margin_force_command(system, action, min_normal_force=1.0, max_force=50.0)
+    scores = jaxscore.scores(system, dataclasses.replace(action, b_D=best.b_D))
+    margin = float(best.margin)
+    assert margin > 1.0
+    engage = np.asarray(scores.engage)[np.asarray(scores.engage_mask)]
+    stick = np.asarray(scores.stick)[np.asarray(scores.stick_mask)]
+    assert np.all(engage - 1.0 >= margin - 1e-6) and np.all(stick >= margin - 1e-6)
+    assert np.isclose(min(np.min(engage - 1.0), np.min(stick)), margin, atol=1e-6)
+    at_least_norm = jaxscore.scores(system, dataclasses.replace(action, b_D=least_norm.b_D))
+    least_norm_margin = min(
+        np.min(np.asarray(at_least_norm.engage)[np.asarray(at_least_norm.engage_mask)] - 1.0),
+        np.min(np.asarray(at_least_norm.stick)[np.asarray(at_least_norm.stick_mask)]),
+    )
+    assert least_norm_margin < 1e-6 < margin

@@ -1,7 +1,9 @@
 """Batch action search: K restarts x B systems, best per system.
 
-Restart 0 starts from the OCHS action (:func:`optimize.baselines.ochs`, its force
-command included) when ``from_ochs`` is set, the others from uniformly random
+Restart 0 starts from the OCHS action (:func:`optimize.baselines.ochs`) when
+``from_ochs`` is set, with the force command of largest engaging / sticking margin
+for OCHS's velocity command (:func:`optimize.force.margin_force_command`, an LP)
+where that margin is positive, else OCHS's own; the others from uniformly random
 frames with ``b_D = 0``: the feasibility phase finds their forces. (A QP force
 command per random start, :func:`optimize.force.force_command`, cost 0.75 ms per
 problem of four restarts on planar one-finger problems and 3 ms on three-finger
@@ -61,9 +63,11 @@ def _inside_budget(b_D: Array, problem: ActionProblem) -> Array:
 def initial_params(problem: ActionProblem, key: Array, restarts: int, from_ochs: bool = True) -> ActionParams:
     """``restarts`` starts (leaves stacked on axis 0): OCHS first if ``from_ochs``.
 
-    The OCHS start is OCHS's whole action, its own force command included, so it
-    is all-positive exactly where OCHS's action is; the others are random frames
-    with ``b_D = 0``.
+    The OCHS start is OCHS's velocity command with the force command of
+    :func:`_with_margin_force`: its engaging and sticking scores are positive
+    wherever some force command within the budget makes them so for OCHS's velocity
+    command (spatial: some command inside the friction pyramid). The others are
+    random frames with ``b_D = 0``.
     """
     keys = jax.random.split(key, restarts)
     starts = jax.vmap(lambda k: random_params(problem, k))(keys)
@@ -222,7 +226,7 @@ def search_batch(
     * ``"lanes"`` (default): every ``(problem, restart)`` pair is a lane of
       :func:`optimize._lanes.solve_lanes`, ``chunk_size * restarts`` of them stepped
       at once; a finished lane's slot goes to the next one waiting, so the batch
-      doesn't wait for its slowest solve. The starts (OCHS with its force QP, random
+      doesn't wait for its slowest solve. The starts (OCHS with its margin LP, random
       frames) and the final exact scoring are one compiled call each over the whole
       batch.
     * ``"chunks"``: chunks of ``chunk_size`` problems through one compiled

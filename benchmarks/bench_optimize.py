@@ -91,7 +91,7 @@ def run_group(problems: list, args: argparse.Namespace, single: bool) -> dict:
     count = len(problems)
     keys = jax.random.split(jax.random.key(args.seed), count)
     solver = solver_from_args(args)
-    restarts, rank = args.restarts, args.infeasible_rank
+    restarts, rank, schedule = args.restarts, args.infeasible_rank, args.schedule
 
     def ours(p, k):  # noqa: ANN001, ANN202  (one problem alone)
         best = jax.vmap(lambda q, kk: search(q, kk, restarts, WEIGHTS, solver, infeasible_rank=rank))(p, k)
@@ -99,7 +99,7 @@ def run_group(problems: list, args: argparse.Namespace, single: bool) -> dict:
 
     def ours_batch(p, key):  # noqa: ANN001, ANN202  (the batch: search_batch, --schedule)
         best = search_batch(p, key, restarts, WEIGHTS, solver, infeasible_rank=rank, chunk_size=count, progress=False,
-                            schedule=args.schedule)
+                            schedule=schedule)
         return jax.block_until_ready((best.scores, best.status, best.goal_included))
 
     def hs3(p, k):  # noqa: ANN001, ANN202

@@ -12,7 +12,8 @@ Single-instance functions; batch with ``jax.vmap`` (or :func:`search_batch`).
 * :func:`search` / :func:`search_batch`: restarts x systems, best per system
   (``search_batch`` steps every (system, restart) pair as a lane of a fixed-width
   pool, so a batch doesn't wait for its slowest solve: ``optimize/_lanes.py``);
-* baselines :func:`hs` and :func:`ochs`; force QP :func:`optimize.force.force_command`;
+* baselines :func:`hs` and :func:`ochs`; force QP :func:`optimize.force.force_command`
+  and margin LP :func:`optimize.force.margin_force_command`;
 * trajectories (issue #6): :func:`make_trajectory`, :func:`refine_actions`,
   :func:`refine_plan` and their ``_batch`` forms (docs/trajectory.md).
 """

@@ -305,3 +305,29 @@ def test_lane_pool_refills_and_drains_like_vmap_of_the_solve():
         # one of 4 lanes, and on the flat optimum that moves when the 1e-6
         # convergence test first holds (seen: 21 against 39 steps, same objective).
 
+
+
+def test_ochs_start_takes_the_force_command_of_largest_margin():
+    """OCHS's own force QP leaves the block's contact forces on a guard (margin 0 on the
+    scores' force model); the search's OCHS start keeps OCHS's velocity command and takes
+    the margin LP's force command, so it starts with every score positive."""
+    from optimize._solve import finish
+    from optimize.baselines import ochs
+    from optimize.search import initial_params
+
+    problem = block_problem()
+    baseline = ochs(problem).action
+    own = jaxscore.scores(problem.system, baseline)
+    own_margin = min(
+        float(jnp.min(jnp.where(own.engage_mask, own.engage - problem.min_normal_force, jnp.inf))),
+        float(jnp.min(jnp.where(own.stick_mask, own.stick, jnp.inf))),
+    )
+    assert own_margin < 1e-6  # on the boundary: the case the margin start is for
+
+    first = jax.tree.map(lambda x: x[0], initial_params(problem, jax.random.key(0), 2))
+    start = finish(first, problem, WEIGHTS, jnp.zeros((), jnp.int32), jnp.zeros((), bool))
+    assert int(start.status) in (RESULTS.successful, RESULTS.max_steps_reached), int(start.status)
+    np.testing.assert_allclose(np.abs(np.asarray(start.action.C)), np.abs(np.asarray(baseline.C)), atol=1e-9)
+    scores = start.scores
+    assert float(jnp.min(jnp.where(scores.engage_mask, scores.engage - problem.min_normal_force, jnp.inf))) > 1e-3
+    assert float(jnp.min(jnp.where(scores.stick_mask, scores.stick, jnp.inf))) > 1e-3

@@ -310,6 +310,16 @@ def _normalize(rows: Array, bound: Array, used: Array) -> tuple[Array, Array, Ar
     return unit_rows, scaled_bound, scale
 
 
+def _in_equilibrium(system: ContactSystem, action: Action, b_D: Array) -> Array:
+    """Whether the force equalities (eqs. 7, 8, 10) hold exactly at ``b_D``: only then
+    are the least-norm contact forces the system's, not a least-squares fit."""
+    eps = float(jnp.finfo(system.jacobian.dtype).eps)
+    matrix, rhs = force_equalities(system, Action(C=action.C, b_C=action.b_C, D=action.D, b_D=b_D))
+    solution = _linalg.pinv(matrix) @ rhs
+    residual = _linalg.safe_norm(matrix @ solution - rhs)
+    return residual <= eps**0.5 * jnp.maximum(_linalg.safe_norm(rhs), 1.0)
+
+
 # Jitted here (it composes with an outer jit/vmap/grad): run eagerly, the interior
 # point loops and pinvs dispatch op by op and a single call takes tens of seconds.
 @functools.partial(jax.jit, static_argnames=("friction_facets",))
@@ -426,11 +436,7 @@ def force_command(
         b_D = offset + basis @ (scale * jnp.where(solved, x, phase1_b))
         status = jnp.where(solved, SOLVED, jnp.where(can_meet, NOT_CONVERGED, INFEASIBLE))
 
-    # Equilibrium: the contact forces are exact only if the force equalities hold.
-    matrix, rhs = force_equalities(system, Action(C=action.C, b_C=action.b_C, D=action.D, b_D=b_D))
-    solution = _linalg.pinv(matrix) @ rhs
-    residual = _linalg.safe_norm(matrix @ solution - rhs)
-    in_equilibrium = residual <= eps**0.5 * jnp.maximum(_linalg.safe_norm(rhs), 1.0)
+    in_equilibrium = _in_equilibrium(system, action, b_D)
     status = jnp.where(in_equilibrium, status, NO_EQUILIBRIUM).astype(jnp.int32)
     violation = violation_at(b_D)
     feasible = jnp.logical_and(in_equilibrium, violation <= tol * scale)
@@ -520,10 +526,9 @@ def margin_force_command(
       >>> bool(best.margin > 0), bool(best.in_equilibrium)
       (True, True)
     """
-    l, d, _ = system.jacobian.shape
+    l = system.jacobian.shape[0]
     n_af = action.D.shape[0]
     dtype = system.jacobian.dtype
-    eps = float(jnp.finfo(dtype).eps)
     constraints = force_constraints(system, action, min_normal_force, friction_facets, max_force)
     rows, bound, used = constraints.rows, constraints.bound, constraints.used
     response = constraints.response
@@ -560,13 +565,9 @@ def margin_force_command(
             budget = jnp.broadcast_to(jnp.asarray(max_force, dtype), (n_af,))
             b_D = jnp.clip(b_D, -budget, budget)
 
-    matrix, rhs = force_equalities(system, Action(C=action.C, b_C=action.b_C, D=action.D, b_D=b_D))
-    solution = _linalg.pinv(matrix) @ rhs
-    residual = _linalg.safe_norm(matrix @ solution - rhs)
-    in_equilibrium = residual <= eps**0.5 * jnp.maximum(_linalg.safe_norm(rhs), 1.0)
     return ForceMargin(
         b_D=b_D,
         margin=margin_at(b_D),
-        in_equilibrium=in_equilibrium,
+        in_equilibrium=_in_equilibrium(system, action, b_D),
         contact_force=response.lambda_0 + response.gain @ b_D,
     )

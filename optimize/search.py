@@ -3,11 +3,12 @@
 Restart 0 starts from the OCHS action (:func:`optimize.baselines.ochs`) when
 ``from_ochs`` is set, with the force command of largest engaging / sticking margin
 for OCHS's velocity command (:func:`optimize.force.margin_force_command`, an LP)
-where that margin is positive, else OCHS's own; the others from uniformly random
-frames with ``b_D = 0``: the feasibility phase finds their forces. (A QP force
-command per random start, :func:`optimize.force.force_command`, cost 0.75 ms per
-problem of four restarts on planar one-finger problems and 3 ms on three-finger
-ones, and changed no result there: docs/optimize.md.) All restarts are solved with
+where that margin is positive, else OCHS's own; the others from random frames with
+``b_D = 0``, each the best of ``SCREEN`` uniformly random ones by ``min(S_crash,
+S_slide)`` (velocity scores: no solve needed); the feasibility phase finds their
+forces. (A QP force command per random start, :func:`optimize.force.force_command`,
+cost 0.75 ms per problem of four restarts on planar one-finger problems and 3 ms on
+three-finger ones, and changed no result there: docs/optimize.md.) All restarts are solved with
 ``jax.vmap`` of :func:`optimize.solve` and the best is kept: feasible (all scores positive, goal
 realized) before infeasible, then the highest objective ``J`` (with the exact
 ``S_crash`` in place of its surrogate, so restarts are ranked by the scores they
@@ -38,6 +39,7 @@ import numpy as np
 from jaxtyping import Array
 
 from jaxscore._batch import sharded_map
+from jaxscore._scores import crash_score, slide_score
 
 from ._frames import ActionParams, _force_parameter, params_from_action, params_to_action, random_params
 from ._objective import Weights, crash_surrogate
@@ -67,10 +69,10 @@ def initial_params(problem: ActionProblem, key: Array, restarts: int, from_ochs:
     :func:`_with_margin_force`: its engaging and sticking scores are positive
     wherever some force command within the budget makes them so for OCHS's velocity
     command (spatial: some command inside the friction pyramid). The others are
-    random frames with ``b_D = 0``.
+    random frames with ``b_D = 0`` (:func:`_screened_frame`).
     """
     keys = jax.random.split(key, restarts)
-    starts = jax.vmap(lambda k: random_params(problem, k))(keys)
+    starts = jax.vmap(lambda k: _screened_frame(problem, k, SCREEN))(keys)
     if from_ochs and problem.n_av > 0:
         baseline = ochs(problem).action
         baseline = dataclasses.replace(baseline, b_D=_inside_budget(baseline.b_D, problem))
@@ -78,6 +80,36 @@ def initial_params(problem: ActionProblem, key: Array, restarts: int, from_ochs:
         first = _with_margin_force(problem, first)
         starts = jax.tree.map(lambda s, f: s.at[0].set(f), starts, first)
     return starts
+
+
+SCREEN = 8
+"""Random frames screened per random start (1: none). Measured on two planar shape
+groups (425 problems): 8 made the batch 15-18 % faster (fewer feasibility steps) and
+every score positive on one more problem; 32 was slower than none."""
+
+
+def _screened_frame(problem: ActionProblem, key: Array, screen: int) -> ActionParams:
+    """The best of ``screen`` random frames by ``min(S_crash, S_slide)`` (``b_D = 0``).
+
+    Both scores depend on the velocity command alone, and cost one evaluation each
+    (no solve): a start whose velocity command already has them positive leaves the
+    feasibility phase only the forces to fix. Each restart screens its own frames,
+    so the restarts stay as spread out as unscreened ones.
+    """
+    if screen <= 1:
+        return random_params(problem, key)
+    system = problem.system
+    candidates = jax.vmap(lambda k: random_params(problem, k))(jax.random.split(key, screen))
+
+    def velocity_margin(params: ActionParams) -> Array:
+        action = params_to_action(params, problem)
+        sliding = system.sliding & system.active
+        slide = jnp.min(jnp.where(sliding, slide_score(system, action), jnp.inf))
+        margin = jnp.minimum(crash_score(system, action), slide)
+        return jnp.where(jnp.isnan(margin), -jnp.inf, margin)
+
+    best = jnp.argmax(jax.vmap(velocity_margin)(candidates))
+    return jax.tree.map(lambda x: x[best], candidates)
 
 
 def _with_margin_force(problem: ActionProblem, params: ActionParams) -> ActionParams:

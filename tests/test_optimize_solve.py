@@ -331,3 +331,27 @@ def test_ochs_start_takes_the_force_command_of_largest_margin():
     scores = start.scores
     assert float(jnp.min(jnp.where(scores.engage_mask, scores.engage - problem.min_normal_force, jnp.inf))) > 1e-3
     assert float(jnp.min(jnp.where(scores.stick_mask, scores.stick, jnp.inf))) > 1e-3
+
+
+def test_random_starts_are_the_best_screened_frame_by_velocity_scores():
+    """Each random start is, of its SCREEN random frames, the one with the largest
+    min(S_crash, S_slide) (exact scores of that frame's action), and vmaps like one."""
+    from optimize.search import SCREEN, _screened_frame
+
+    assert SCREEN > 1
+    problem = block_problem()
+    key = jax.random.key(3)
+    start = jax.jit(lambda k: _screened_frame(problem, k, SCREEN))(key)
+    candidates = jax.vmap(lambda k: random_params(problem, k))(jax.random.split(key, SCREEN))
+    actions = jax.vmap(lambda p: params_to_action(p, problem))(candidates)
+    scores = jax.vmap(lambda a: jaxscore.scores(problem.system, a))(actions)
+    slide = jnp.min(jnp.where(scores.slide_mask, scores.slide, jnp.inf), axis=1)
+    margin = np.minimum(np.asarray(scores.crash), np.asarray(slide))
+    assert np.ptp(margin) > 1e-3  # the frames differ, so the choice means something
+    chosen = int(np.argmax(margin))
+    np.testing.assert_allclose(np.asarray(start.base), np.asarray(candidates.base[chosen]), atol=1e-12)
+    keys = jax.random.split(jax.random.key(4), 3)
+    batched = jax.vmap(lambda k: _screened_frame(problem, k, SCREEN))(keys)
+    for i in range(3):
+        one = _screened_frame(problem, keys[i], SCREEN)
+        np.testing.assert_allclose(np.asarray(batched.base[i]), np.asarray(one.base), atol=1e-12)

@@ -108,6 +108,10 @@ class ForceConstraints(NamedTuple):
     """Inequality right-hand sides, in force units."""
     used: Bool[Array, " p"]
     """Which rows are real constraints."""
+    margin_weight: Float[Array, " p"]
+    """How much of a row's slack one unit of score margin takes: 1 for a normal row
+    (``lambda_n - n_min``), ``sqrt(1 + mu^2)`` for a cone facet (eq. 20's ``cos(arctan
+    mu)``), 0 for a budget row (used by :func:`margin_force_command`)."""
 
 
 class ForceResponse(NamedTuple):
@@ -209,6 +213,7 @@ def force_constraints(
     rows = [normal_rows, cone_rows.reshape(l * k, n_af)]
     bounds = [normal_bound, cone_bound.reshape(l * k)]
     used = [normal_used, cone_used.reshape(l * k)]
+    weights = [jnp.ones(l, dtype), jnp.repeat(jnp.sqrt(1.0 + system.mu**2), k)]
     if max_force is not None:
         budget = jnp.broadcast_to(jnp.asarray(max_force, dtype), (n_af,))
         eye = jnp.eye(n_af, dtype=dtype)
@@ -216,6 +221,7 @@ def force_constraints(
         rows += [eye, -eye]
         bounds += [jnp.where(finite, budget, 1.0)] * 2
         used += [finite, finite]
+        weights += [jnp.zeros(2 * n_af, dtype)]
     rows_all = jnp.concatenate(rows, axis=0)
     used_all = jnp.concatenate(used)
     return ForceConstraints(
@@ -223,6 +229,7 @@ def force_constraints(
         rows=jnp.where(used_all[:, None], rows_all, 0.0),
         bound=jnp.where(used_all, jnp.concatenate(bounds), 1.0),
         used=used_all,
+        margin_weight=jnp.where(used_all, jnp.concatenate(weights), 0.0),
     )
 
 
@@ -465,18 +472,6 @@ class ForceMargin(NamedTuple):
     """Least-norm contact forces ``lambda`` at ``b_D``."""
 
 
-def _margin_weights(system: ContactSystem, friction_facets: int, n_rows: int) -> Array:
-    """Per constraint row of :func:`force_constraints`, how much of the row's slack one
-    unit of score margin takes: 1 for the normal rows (``lambda_n - n_min``), ``sqrt(1 +
-    mu^2)`` for the cone facets (eq. 20's ``cos(arctan mu)``), 0 for the budget rows."""
-    l, d, _ = system.jacobian.shape
-    k = 2 if d == 2 else friction_facets
-    dtype = system.jacobian.dtype
-    normal = jnp.ones(l, dtype)
-    cone = jnp.repeat(jnp.sqrt(1.0 + system.mu**2), k)
-    return jnp.concatenate([normal, cone, jnp.zeros(n_rows - l - l * k, dtype)])
-
-
 @functools.partial(jax.jit, static_argnames=("friction_facets",))
 def margin_force_command(
     system: ContactSystem,
@@ -532,7 +527,7 @@ def margin_force_command(
     constraints = force_constraints(system, action, min_normal_force, friction_facets, max_force)
     rows, bound, used = constraints.rows, constraints.bound, constraints.used
     response = constraints.response
-    weight = jnp.where(used, _margin_weights(system, friction_facets, rows.shape[0]), 0.0)
+    weight = constraints.margin_weight
     if max_margin is None:
         min_normal = jnp.max(jnp.broadcast_to(jnp.asarray(min_normal_force, dtype), (l,)))
         max_margin = 1.0 + _linalg.safe_norm(system.external_force) + min_normal

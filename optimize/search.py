@@ -8,9 +8,9 @@ where that margin is positive, else OCHS's own; the others from random frames wi
 S_slide)`` (velocity scores: no solve needed); the feasibility phase finds their
 forces. (A QP force command per random start, :func:`optimize.force.force_command`,
 cost 0.75 ms per problem of four restarts on planar one-finger problems and 3 ms on
-three-finger ones, and changed no result there: docs/optimize.md.) All restarts are solved with
-``jax.vmap`` of :func:`optimize.solve` and the best is kept: feasible (all scores positive, goal
-realized) before infeasible, then the highest objective ``J`` (with the exact
+three-finger ones, and changed no result there: docs/optimize.md.) All restarts are
+solved with ``jax.vmap`` of :func:`optimize.solve` and the best is kept: feasible (all
+scores positive, goal realized) before infeasible, then the highest objective ``J`` (with the exact
 ``S_crash`` in place of its surrogate, so restarts are ranked by the scores they
 report).
 
@@ -55,11 +55,16 @@ def _budget(problem: ActionProblem) -> Array:
     return jnp.where(jnp.isfinite(limit), limit, 1e12)
 
 
+# A start's force command stays within this share of the budget: the tanh chart
+# needs it strictly inside.
+_START_BUDGET_SHARE = 0.99
+
+
 def _inside_budget(b_D: Array, problem: ActionProblem) -> Array:
     """``b_D`` made finite and strictly inside the budget (the tanh chart needs it)."""
-    max_force = _budget(problem)
+    max_force = _START_BUDGET_SHARE * _budget(problem)
     b_D = jnp.where(jnp.all(jnp.isfinite(b_D)), b_D, 0.0)
-    return jnp.clip(b_D, -0.99 * max_force, 0.99 * max_force)
+    return jnp.clip(b_D, -max_force, max_force)
 
 
 def initial_params(problem: ActionProblem, key: Array, restarts: int, from_ochs: bool = True) -> ActionParams:
@@ -119,11 +124,11 @@ def _with_margin_force(problem: ActionProblem, params: ActionParams) -> ActionPa
     model, often exactly on a cone's edge (a score of 0 here)."""
     action = params_to_action(params, problem)
     limit = problem.force_limit
-    inside = jnp.where(jnp.isfinite(limit), 0.99 * limit, jnp.inf)  # as _inside_budget
+    inside = jnp.where(jnp.isfinite(limit), _START_BUDGET_SHARE * limit, jnp.inf)
     best = margin_force_command(problem.system, action, problem.min_normal_force, max_force=inside)
     take = (best.margin > 0) & best.in_equilibrium & jnp.all(jnp.isfinite(best.b_D))
-    b_D = jnp.where(take, best.b_D, action.b_D)
-    return params._replace(force=jnp.where(take, _force_parameter(b_D, problem.force_limit), params.force))
+    force = _force_parameter(jnp.where(take, best.b_D, 0.0), limit)
+    return params._replace(force=jnp.where(take, force, params.force))
 
 
 INFEASIBLE_RANKS = ("weighted", "fewest_negative")

@@ -1,10 +1,12 @@
-"""Benchmark: cost of one objective evaluation, and of its force solve, per instance.
+"""Benchmark: cost of one objective evaluation, and of its force and sliding solves, per instance.
 
 The force solve of the optimizer (:mod:`optimize._equilibrium`, the action-independent
 part done once per problem) against the core's full pseudo-inverse
-(:func:`jaxscore._nominal.nominal_forces`), value and gradient, side by side in one
-process on the same batch of random Table-I problems (one shape group); and the whole
-objective's value and ``value_and_grad``.
+(:func:`jaxscore._nominal.nominal_forces`); the sliding scores from the problem's
+``N^+`` (:mod:`optimize._velocity`) against the core's SVD of ``Lambda``
+(:func:`jaxscore.slide_score`); value and gradient, side by side in one process on the
+same batch of random Table-I problems (one shape group); and the whole objective's
+value and ``value_and_grad``.
 
 Usage::
 
@@ -27,8 +29,10 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 from jaxscore._nominal import nominal_forces  # noqa: E402
+from jaxscore._scores import slide_score  # noqa: E402
 from optimize._equilibrium import least_norm_contact_forces  # noqa: E402
 from optimize._frames import params_to_action, random_params  # noqa: E402
+from optimize._velocity import slide_scores  # noqa: E402
 from optimize._objective import Weights, feasibility_penalty, feasible, objective_from_terms, terms_at  # noqa: E402
 from optimize.random_problems import batch_problems, random_problem  # noqa: E402
 from _results import write_results  # noqa: E402  (benchmarks/_results.py, beside this script)
@@ -50,6 +54,14 @@ def _reduced_forces(params, problem):  # noqa: ANN001, ANN202
     return least_norm_contact_forces(
         problem.system, action, problem.force_particular, problem.force_null_projector, problem.force_cutoff
     )
+
+
+def _core_slide(params, problem):  # noqa: ANN001, ANN202
+    return slide_score(problem.system, params_to_action(params, problem))
+
+
+def _natural_pinv_slide(params, problem):  # noqa: ANN001, ANN202
+    return slide_scores(problem.system, params_to_action(params, problem), problem.natural_pinv, problem.natural_projector)
 
 
 def _squared(fn):  # noqa: ANN001, ANN202
@@ -80,6 +92,10 @@ def main(argv: list[str] | None = None) -> int:
             "forces_reduced": jax.vmap(_reduced_forces),
             "forces_full_pinv_grad": jax.vmap(jax.grad(_squared(_full_forces))),
             "forces_reduced_grad": jax.vmap(jax.grad(_squared(_reduced_forces))),
+            "slide_core_svd": jax.vmap(_core_slide),
+            "slide_natural_pinv": jax.vmap(_natural_pinv_slide),
+            "slide_core_svd_grad": jax.vmap(jax.grad(_squared(_core_slide))),
+            "slide_natural_pinv_grad": jax.vmap(jax.grad(_squared(_natural_pinv_slide))),
             "objective": jax.vmap(_loss),
             "objective_value_and_grad": jax.vmap(jax.value_and_grad(_loss)),
         }
@@ -100,7 +116,9 @@ def main(argv: list[str] | None = None) -> int:
             lines.append(f"  {name:26s} {row['us_per_instance_median']:8.1f} us/instance  load {row['load1']:.1f}")
         lines.append(f"  ratio full/reduced: value {rows['forces_full_pinv']['us_per_instance_median'] / rows['forces_reduced']['us_per_instance_median']:.1f}x, "
                      f"gradient {rows['forces_full_pinv_grad']['us_per_instance_median'] / rows['forces_reduced_grad']['us_per_instance_median']:.1f}x")
-        print("\n".join(lines[-8:]), flush=True)
+        lines.append(f"  ratio slide svd/natural_pinv: value {rows['slide_core_svd']['us_per_instance_median'] / rows['slide_natural_pinv']['us_per_instance_median']:.1f}x, "
+                     f"gradient {rows['slide_core_svd_grad']['us_per_instance_median'] / rows['slide_natural_pinv_grad']['us_per_instance_median']:.1f}x")
+        print("\n".join(lines[-13:]), flush=True)
     if args.out:
         write_results(args.out, report, lines)
     return 0

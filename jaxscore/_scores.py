@@ -99,7 +99,9 @@ def slide_score_from_local(local_velocity: Float[Array, " d"], scale: Float[Arra
     return cos_cone - ratio
 
 
-def local_velocity_commands(system: ContactSystem, action: Action) -> tuple[Array, Array]:
+def local_velocity_commands(
+    system: ContactSystem, action: Action, stacked_pinv: Array | None = None, normal_leverage: Array | None = None
+) -> tuple[Array, Array]:
     """``v_L*`` of eq. (28) for every contact at once, from one factorization of ``Lambda``.
 
     Same quantity as :func:`local_velocity_command` (eq. 28 as written, one
@@ -121,17 +123,23 @@ def local_velocity_commands(system: ContactSystem, action: Action) -> tuple[Arra
 
     Returns ``(v* (l, d), scale (l,))`` with ``scale = |M_i|_F |p_i|`` (see
     :func:`slide_score_from_local`).
+
+    ``stacked_pinv`` (``Lambda^+``, ``(n, n_av + l d)``) and ``normal_leverage``
+    (``h_i``, ``(l,)``) may be given when the caller has them from a cheaper
+    factorization (the optimizer: :mod:`optimize._velocity`); by default both come
+    from one SVD of ``Lambda``.
     """
     l, d, n = system.jacobian.shape
     n_av = action.C.shape[0]
     stacked, rhs = velocity_constraint(system, action)
-    stacked_pinv = _linalg.pinv(stacked)
+    stacked_pinv = _linalg.pinv(stacked) if stacked_pinv is None else stacked_pinv
     particular = stacked_pinv @ rhs
     residual = rhs - stacked @ particular
     null_projector = jnp.eye(n, dtype=stacked.dtype) - stacked_pinv @ stacked
     normal_rows = n_av + d * jnp.arange(l)  # row of contact i's normal in Lambda
     direction = stacked_pinv[:, normal_rows].T  # g_i = Lambda^+ e_i, (l, n)
-    leverage = jnp.sum(stacked[normal_rows, :] * direction, axis=1)  # (Lambda Lambda^+)_ii
+    # h_i = (Lambda Lambda^+)_ii
+    leverage = jnp.sum(stacked[normal_rows, :] * direction, axis=1) if normal_leverage is None else normal_leverage
     implied = 1.0 - leverage  # |(I - Lambda Lambda^+) e_i|^2
     independent = implied <= jnp.sqrt(jnp.finfo(stacked.dtype).eps)
     shift = jnp.where(independent, 0.0, _linalg.safe_divide(-residual[normal_rows], jnp.where(independent, 0.0, implied)))
@@ -180,12 +188,15 @@ def slide_score_literal(system: ContactSystem, action: Action) -> Float[Array, "
     return jax.vmap(one)(jnp.arange(system.n_contacts))
 
 
-def contact_scores(system: ContactSystem, action: Action, contact_force: Array) -> Scores:
+def contact_scores(system: ContactSystem, action: Action, contact_force: Array, slide: Array | None = None) -> Scores:
     """The per-contact scores (eqs. 19, 20, 33), masked, from given contact forces.
 
     ``crash`` is left 0: callers that need it (:func:`scores`, or the optimizer with
-    its smooth surrogate) fill it in, so its SVDs are not paid twice.
+    its smooth surrogate) fill it in, so its SVDs are not paid twice. ``slide``: the
+    unmasked sliding scores ``(l,)`` if the caller computed them already (default
+    :func:`slide_score`).
     """
+    slide = slide_score(system, action) if slide is None else slide
     active = system.active
     stick_mask = jnp.logical_and(active, ~system.sliding)
     slide_mask = jnp.logical_and(active, system.sliding)
@@ -193,7 +204,7 @@ def contact_scores(system: ContactSystem, action: Action, contact_force: Array) 
         crash=jnp.zeros((), contact_force.dtype),
         engage=jnp.where(active, engage_score(contact_force), 0.0),
         stick=jnp.where(stick_mask, stick_score(contact_force, system.mu), 0.0),
-        slide=jnp.where(slide_mask, slide_score(system, action), 0.0),
+        slide=jnp.where(slide_mask, slide, 0.0),
         engage_mask=active,
         stick_mask=stick_mask,
         slide_mask=slide_mask,

@@ -47,6 +47,7 @@ from jaxscore._types import Action, ContactSystem
 
 from ._equilibrium import least_norm_contact_forces
 from ._frames import ActionParams, params_to_action
+from ._velocity import slide_scores
 from .goal import ActionProblem
 
 # Feasibility-phase target: every barrier argument at least this (scaled) margin.
@@ -128,14 +129,18 @@ def score_terms(action: Action, problem: ActionProblem, temperature: Array) -> S
     """Scores and barrier arguments of an action (exact except ``S~_crash``).
 
     The forces are the least-norm ones of :mod:`optimize._equilibrium`, equal to the
-    core's wherever an equilibrium exists.
+    core's wherever an equilibrium exists; the sliding scores come from the
+    problem's ``N^+`` (:mod:`optimize._velocity`), equal to the core's wherever
+    ``S_crash > 0``.
     """
     system = problem.system
     # Least-norm forces from the problem's precomputed equilibrium (optimize._equilibrium).
     contact_force = least_norm_contact_forces(
         system, action, problem.force_particular, problem.force_null_projector, problem.force_cutoff
     )
-    exact = contact_scores(system, action, contact_force)  # the core's masked contact scores
+    # The core's masked contact scores, the sliding ones from the problem's N^+ (optimize._velocity).
+    slide = slide_scores(system, action, problem.natural_pinv, problem.natural_projector)
+    exact = contact_scores(system, action, contact_force, slide)
     crash = crash_surrogate(system, action.C, temperature, problem.natural_projector)
     engage, stick, slide = exact.engage, exact.stick, exact.slide
     args = jnp.concatenate([crash[None], engage - problem.min_normal_force, stick, slide])

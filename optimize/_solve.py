@@ -362,22 +362,24 @@ def make_solver(
 
 # The default stopping rules (docs/optimize.md, "Stopping"): a feasibility phase
 # that fell by less than 0.1 % over 10 steps stops (1e-5 while only its forces
-# move); the barrier phase has converged when the loss changes by less than 1e-6
-# (relative) over 5 steps.
-_DEFAULT_STOPPING = dict(linesearch_steps=0, rtol=1e-6, feasibility_rtol=1e-3, frozen_feasibility_rtol=1e-5, feasibility_window=10)
+# move), and so does one still infeasible after 40 steps; the barrier phase has
+# converged when the loss changes by less than 1e-6 (relative) over 5 steps.
+_DEFAULT_STOPPING = dict(
+    linesearch_steps=0, rtol=1e-6, feasibility_steps=40, feasibility_rtol=1e-3, frozen_feasibility_rtol=1e-5, feasibility_window=10
+)
 
 
 def default_solver() -> Solver:
     """The solver :func:`solve` uses when none is given: L-BFGS, 100 steps, no line search.
 
-    ``make_solver("lbfgs", 100, linesearch_steps=0, rtol=1e-6, feasibility_rtol=1e-3,
-    frozen_feasibility_rtol=1e-5)``.
+    ``make_solver("lbfgs", 100, linesearch_steps=0, rtol=1e-6, feasibility_steps=40,
+    feasibility_rtol=1e-3, frozen_feasibility_rtol=1e-5)``.
     A whole L-BFGS step is accepted only if it lowers the loss, else retried at half
     the scale on the next step: one ``value_and_grad`` per step. Under ``vmap`` a zoom
     line search costs every lane what the slowest lane's costs; without it a step
     costs one evaluation. A start whose feasibility penalty stalls (less than 0.1 %
-    lower over 10 steps; 1e-5 while only its forces move) stops there, and the
-    barrier phase stops at a relative change of 1e-6: on the benchmark's problems
+    lower over 10 steps; 1e-5 while only its forces move), or is still infeasible
+    after 40 steps, stops there, and the barrier phase stops at a relative change of 1e-6: on the benchmark's problems
     these stop most solves within 40 steps, which :func:`optimize.search_batch`'s lane schedule turns into time
     (docs/optimize.md).
     """

@@ -79,8 +79,10 @@ class ActionProblem:
     """Force budget ``|b_D|_inf <= force_limit`` (``inf``: none)."""
     min_normal_force: Float[Array, ""]
     """Every active contact must carry ``lambda_n >= min_normal_force`` (engage barrier)."""
+    natural_pinv: Float[Array, "n ld"]
+    """``N^+`` (for the optimizer's ``Lambda^+``, :mod:`optimize._velocity`)."""
     natural_projector: Float[Array, "n n"]
-    """``P = N^+ N``, the projector onto ``Row(N)`` (for the crash surrogate)."""
+    """``P = N^+ N``, the projector onto ``Row(N)`` (crash surrogate, ``Lambda^+``)."""
     force_particular: Float[Array, " k"]
     """``x_0 = A_0^+ b_0`` of the system-only force equalities, ``k = l d + n_a``
     (:func:`optimize._equilibrium.static_forces`)."""
@@ -122,7 +124,8 @@ def goal_space(system: ContactSystem, G: Array, b_G: Array) -> dict[str, Array]:
     natural = natural_constraint(system)
     velocity, null_projector, residual = goal_velocity(system, G, b_G)  # onto Null([N; G])
     rank_stacked = n - _linalg.rank_from_projector(null_projector)
-    natural_projector = _linalg.row_space_projector(natural)
+    natural_pinv = _linalg.pinv(natural)
+    natural_projector = natural_pinv @ natural  # row_space_projector(natural), sharing the pinv
     rank_natural = _linalg.rank_from_projector(natural_projector)
     if n_a == 0:
         basis = jnp.zeros((0, 0), dtype)
@@ -140,6 +143,7 @@ def goal_space(system: ContactSystem, G: Array, b_G: Array) -> dict[str, Array]:
     realizable = _rank(jnp.concatenate([natural, compatible_rows], axis=0)) >= rank_stacked
     force_particular, force_null_projector, force_cutoff = static_forces(system)
     return dict(
+        natural_pinv=natural_pinv,
         natural_projector=natural_projector,
         force_particular=force_particular,
         force_null_projector=force_null_projector,

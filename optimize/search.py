@@ -39,13 +39,14 @@ import numpy as np
 from jaxtyping import Array
 
 from jaxscore._batch import sharded_map
-from jaxscore._scores import crash_score, slide_score
+from jaxscore._scores import crash_score
 
 from ._frames import ActionParams, _force_parameter, params_from_action, params_to_action, random_params
 from ._objective import Weights, crash_surrogate
 from ._lanes import solve_lanes
 from ._solve import RESULTS, Solution, Solver, default_solver, finish, solution_of, solve
 from .baselines import ochs
+from ._velocity import slide_scores
 from .force import margin_force_command
 from .goal import ActionProblem
 
@@ -109,7 +110,7 @@ def _screened_frame(problem: ActionProblem, key: Array, screen: int) -> ActionPa
     def velocity_margin(params: ActionParams) -> Array:
         action = params_to_action(params, problem)
         sliding = system.sliding & system.active
-        slide = jnp.min(jnp.where(sliding, slide_score(system, action), jnp.inf))
+        slide = jnp.min(jnp.where(sliding, slide_scores(system, action, problem.natural_pinv, problem.natural_projector), jnp.inf))
         margin = jnp.minimum(crash_score(system, action), slide)
         return jnp.where(jnp.isnan(margin), -jnp.inf, margin)
 

@@ -457,3 +457,34 @@ def test_margin_command_clears_the_least_norm_boundary():
         np.min(np.asarray(at_least_norm.stick)[np.asarray(at_least_norm.stick_mask)]),
     )
     assert least_norm_margin < 1e-6 < margin
+
+
+def _margin_of(alpha, min_normal, max_force):  # noqa: ANN001, ANN202
+    system, action = _block(alpha, 0.1, False)
+    return margin_force_command(system, action, min_normal_force=min_normal, max_force=max_force).margin
+
+
+_margin_grad = jax.jit(jax.grad(_margin_of, argnums=(0, 1, 2)))
+_margin_batch = jax.jit(jax.vmap(_margin_of))
+
+
+@pytest.mark.parametrize("alpha,max_force", [(-0.3, 50.0), (0.3, 50.0), (0.0, 3.0)])
+def test_margin_gradient_matches_finite_differences(alpha, max_force):
+    """d margin / d (alpha, n_min, f_max) of the margin LP on the block, against central
+    differences (the optimum's active set does not change within the step)."""
+    args = [jnp.asarray(alpha), jnp.asarray(1.0), jnp.asarray(max_force)]
+    grads = _margin_grad(*args)
+    h = 1e-6
+    shifted = [jnp.stack([a + (sign * h if j == k else 0.0) for k in range(3) for sign in (1.0, -1.0)]) for j, a in enumerate(args)]
+    values = np.asarray(_margin_batch(*shifted)).reshape(3, 2)
+    fds = (values[:, 0] - values[:, 1]) / (2 * h)
+    for k in range(3):
+        assert np.isfinite(float(grads[k]))
+        np.testing.assert_allclose(float(grads[k]), fds[k], rtol=1e-4, atol=1e-5)
+    assert np.abs(fds).max() > 1e-2  # the margin moves with the inputs: the check is not vacuous
+
+
+def test_margin_command_rejects_too_few_facets():
+    system, action = _spatial_pusher(0.0)
+    with pytest.raises(ValueError, match="friction_facets"):
+        margin_force_command(system, action, friction_facets=2)

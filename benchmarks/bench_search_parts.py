@@ -1,0 +1,91 @@
+"""Benchmark: where ``search_batch``'s time goes on one shape group, and how many steps its lanes take.
+
+Times the three compiled parts of the lane schedule (the starts, the lanes, the final
+best-of) on one shape group of ``bench_optimize.py``'s problems (same draw, same
+budget and weights), after a first call that compiles them, and prints each lane's
+final phase and step count. ``--feasibility-steps`` replaces
+``default_solver()``'s limit on the feasibility phase (``0``: the default), so runs
+with different limits compare results problem by problem (``--out`` keeps each
+problem's best S_crash and status).
+
+Usage::
+
+    .venv/bin/python benchmarks/bench_search_parts.py --dims 3 --group 18,1 --feasibility-steps 50
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+import bench_optimize  # noqa: E402  (beside this script)
+from optimize._lanes import solve_lanes  # noqa: E402
+from optimize._solve import _DEFAULT_STOPPING, default_solver, make_solver  # noqa: E402
+from optimize.random_problems import batch_problems  # noqa: E402
+
+search_module = sys.modules["optimize.search"]  # `import optimize.search` gives the function
+
+
+def _timed(fn, *args):  # noqa: ANN001, ANN202
+    start = time.perf_counter()
+    out = jax.block_until_ready(fn(*args))
+    return out, time.perf_counter() - start
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--dims", type=int, default=2)
+    parser.add_argument("--group", default="9,1", help="n_a,n_av of the shape group")
+    parser.add_argument("--count", type=int, default=1000, help="problems drawn (as bench_optimize.py)")
+    parser.add_argument("--restarts", type=int, default=4)
+    parser.add_argument("--feasibility-steps", type=int, default=0)
+    parser.add_argument("--out", default=None, help="an .npz of each problem's best S_crash and status")
+    args = parser.parse_args(argv)
+    groups = dict(bench_optimize._draw_groups(np.random.default_rng(0), args.dims, args.count, [1, 2, 3]))
+    key = tuple(int(x) for x in args.group.split(","))
+    if key not in groups:
+        print(f"--group: no shape group {key}; there are {sorted(groups)}", file=sys.stderr)
+        return 2
+    problems = groups[key]
+    batch = batch_problems(problems, force_limit=bench_optimize.FORCE_LIMIT, min_normal_force=bench_optimize.MIN_NORMAL_FORCE)
+    count, restarts, weights = len(problems), args.restarts, bench_optimize.WEIGHTS
+    stopping = dict(_DEFAULT_STOPPING)
+    if args.feasibility_steps:
+        stopping["feasibility_steps"] = args.feasibility_steps
+    solver = make_solver("lbfgs", 100, **stopping) if args.feasibility_steps else default_solver()
+    keys = jax.random.split(jax.random.key(0), count)
+    lane_problem = jnp.repeat(jnp.arange(count, dtype=jnp.int32), restarts)
+    print(f"d={args.dims} group n_a={key[0]} n_av={key[1]}: {count} problems, {restarts} restarts, "
+          f"feasibility_steps {stopping['feasibility_steps']}, load1 {os.getloadavg()[0]:.1f}", flush=True)
+    for run in ("compile", "timed"):
+        starts, starts_s = _timed(search_module._batch_starts, batch, keys, restarts, True)
+        lanes = jax.tree.map(lambda x: x.reshape((count * restarts,) + x.shape[2:]), starts)
+        states, lanes_s = _timed(lambda: solve_lanes(batch, lane_problem, lanes, weights, solver, width=count * restarts))
+        best, best_s = _timed(search_module._best_of_lanes, batch, starts, states, weights, True, "weighted")
+        total = starts_s + lanes_s + best_s
+        print(f"  {run}: starts {starts_s:.3f} s, lanes {lanes_s:.3f} s, best-of {best_s:.3f} s: "
+              f"{1e3 * total / count:.1f} ms per problem", flush=True)
+    steps = np.asarray(states.step).reshape(count, restarts)
+    phase = np.asarray(states.phase).reshape(count, restarts)
+    ok = np.isin(np.asarray(best.status), [0, 1])
+    print(f"  lane steps: mean {steps.mean():.1f}, {1e6 * lanes_s / steps.sum():.0f} us per lane-step; "
+          f"every score positive on {ok.sum()} of {count} problems")
+    for value, name in ((0, "feasibility"), (1, "barrier")):
+        lanes_in = phase == value
+        print(f"  ended in the {name} phase: {lanes_in.sum()} lanes, {(lanes_in & (steps >= 100)).sum()} of them at 100 steps")
+    if args.out:
+        np.savez(args.out, crash=np.asarray(best.scores.crash), status=np.asarray(best.status))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

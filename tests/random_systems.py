@@ -312,3 +312,17 @@ def to_jaxscore(system: System, action: Action, dtype: Any = None):
     )
     jax_action = jaxscore.Action(C=as_float(action.C), b_C=as_float(action.b_C), D=as_float(action.D), b_D=as_float(action.b_D))
     return jax_system, jax_action
+
+
+def largest_problem_groups(count: int, d: int, seed: int, keep: int) -> list[list]:
+    """The ``keep`` largest same-shape groups of ``count`` random Table-I action
+    problems (:func:`optimize.random_problems.random_problem`, 1-3 fingers); each
+    group batches into one compilation."""
+    from optimize.random_problems import random_problem
+
+    rng = np.random.default_rng(seed)
+    groups: dict = {}
+    for _ in range(count):
+        p = random_problem(rng, d, int(rng.integers(1, 4)))
+        groups.setdefault((p.n_actuated, p.n_av), []).append(p)
+    return sorted(groups.values(), key=len, reverse=True)[:keep]

@@ -9,21 +9,11 @@ import pytest
 
 import jaxscore
 import reference
+from random_systems import largest_problem_groups
 from optimize._equilibrium import least_norm_contact_forces, static_forces
 from optimize._frames import params_to_action, random_params
 from optimize.goal import make_problem
-from optimize.random_problems import batch_problems, random_problem
-
-
-def _groups(count: int, d: int, seed: int, keep: int = 2) -> list[list]:
-    """Random Table-I problems (1-3 fingers) grouped by shape: the ``keep`` largest
-    groups of ``count`` draws (each group is one compilation)."""
-    rng = np.random.default_rng(seed)
-    groups: dict = {}
-    for _ in range(count):
-        p = random_problem(rng, d, int(rng.integers(1, 4)))
-        groups.setdefault((p.n_actuated, p.n_av), []).append(p)
-    return sorted(groups.values(), key=len, reverse=True)[:keep]
+from optimize.random_problems import batch_problems
 
 
 def _forces(problem, key):  # noqa: ANN001, ANN202
@@ -43,7 +33,7 @@ def test_least_norm_forces_match_the_reference_pseudo_inverse(d):
     (the reference residual is zero), the reduced solve equals ``A^+ b`` of the numpy
     reference; where none exists the optimizer's forces need not (documented)."""
     checked = 0
-    for group in _groups(600, d, seed=40 + d, keep=3):
+    for group in largest_problem_groups(600, d, seed=40 + d, keep=3):
         batch = batch_problems(group, force_limit=100.0)
         keys = jax.random.split(jax.random.key(d), len(group))
         actions, ours = jax.jit(jax.vmap(_forces))(batch, keys)

@@ -9,20 +9,11 @@ import pytest
 
 import jaxscore
 import reference
+from random_systems import largest_problem_groups
 from jaxscore._nominal import natural_constraint, velocity_constraint
 from optimize._frames import params_to_action, random_params
 from optimize._velocity import slide_scores, stacked_pinv
 from optimize.random_problems import batch_problems, random_problem, to_problem
-
-
-def _groups(count: int, d: int, seed: int, keep: int) -> list[list]:
-    """The ``keep`` largest same-shape groups of ``count`` random Table-I problems."""
-    rng = np.random.default_rng(seed)
-    groups: dict = {}
-    for _ in range(count):
-        p = random_problem(rng, d, int(rng.integers(1, 4)))
-        groups.setdefault((p.n_actuated, p.n_av), []).append(p)
-    return sorted(groups.values(), key=len, reverse=True)[:keep]
 
 
 def _random_action(problem, key):  # noqa: ANN001, ANN202
@@ -44,7 +35,7 @@ def test_matches_the_reference_where_crash_is_positive(d):
     S_crash exceeds 1e-3, our ``Lambda^+`` equals numpy's ``pinv([C; N])`` and our
     sliding scores equal the reference's eq. (33) at every active sliding contact."""
     checked = contacts = 0
-    for group in _groups(700, d, seed=60 + d, keep=3):
+    for group in largest_problem_groups(700, d, seed=60 + d, keep=3):
         batch = batch_problems(group, force_limit=100.0)
         keys = jax.random.split(jax.random.key(d), len(group))
         actions, inverses, slides = jax.jit(jax.vmap(_ours))(batch, keys)
@@ -119,7 +110,7 @@ def test_degenerate_command_gives_finite_values_and_gradients():
 
 
 def test_vmap_over_each_argument_equals_single_calls():
-    group = _groups(60, 2, seed=8, keep=1)[0][:4]
+    group = largest_problem_groups(60, 2, seed=8, keep=1)[0][:4]
     batch = batch_problems(group, force_limit=100.0)
     actions = jax.vmap(lambda p, k: _random_action(p, k)[1])(batch, jax.random.split(jax.random.key(1), 4))
     batched = jax.vmap(lambda p, a: slide_scores(p.system, a, p.natural_pinv, p.natural_projector))(batch, actions)

@@ -14,15 +14,17 @@ whenever ``E`` has full row rank, which holds exactly where ``S_crash > 0`` (``E
 ``Row(C)`` and ``Row(N)``). The four Penrose conditions follow from ``N (I - P) =
 0`` and ``C E^+ = I`` (docs/optimize.md, "Sliding score"). ``E`` is ``n_av x n``
 (``n_av <= 3`` here), so its SVD is far cheaper than that of the ``(n_av + l d) x
-n`` ``Lambda``: the sliding score with its gradient took 21 vs 40 us on planar
-two-finger problems and 58 vs 104 us on spatial ones (512 problems, one vmapped
-call, this 2-core machine).
+n`` ``Lambda``: the sliding score took 12.5 vs 28.6 us (29.0 vs 39.0 with its
+gradient) on planar two-finger problems and 13.1 vs 32.7 us (25.5 vs 46.7) on
+spatial one-finger ones (``benchmarks/bench_objective.py``, 1000 problems vmapped,
+``benchmarks/results/objective_cpu.txt``).
 
-The leverages ``h_i`` of the normal rows then come from ``N N^+`` alone, which is
-better conditioned than ``Lambda Lambda^+`` read off a computed ``Lambda^+`` (errors
-``eps cond(Lambda)^2``): near ``S_crash = 0`` the latter misjudged a row's
-independence on one of 1800 random spatial actions, where the literal per-contact
-eq. (28) agreed with this one.
+The leverages ``h_i`` of the normal rows come from ``N N^+`` alone, not from
+``Lambda Lambda^+`` read off this ``Lambda^+`` (which carries errors of about ``eps
+cond(Lambda)^2``): with the latter, on one of 1800 random spatial actions near
+``S_crash = 0`` (3e-5), a normal row was misjudged independent and the score came
+out 0.83, against 0.36 from the core and the literal per-contact eq. (28); with
+``N N^+`` it agrees with both.
 
 Where ``E`` is rank-deficient (``S_crash = 0``) the formula is not ``Lambda^+``; it
 stays finite with finite gradients (``pinv_with_cutoff``), which is all the

@@ -23,15 +23,14 @@ import time
 import jax
 
 jax.config.update("jax_enable_x64", True)
-import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import bench_optimize  # noqa: E402  (beside this script)
 import optimize._objective as objective_module  # noqa: E402
+from bench_search_parts import as_lanes, shape_group  # noqa: E402  (beside this script)
 from jaxscore._scores import slide_score  # noqa: E402
 from optimize._lanes import solve_lanes  # noqa: E402
 from optimize._solve import _DEFAULT_STOPPING, make_solver  # noqa: E402
-from optimize.random_problems import batch_problems  # noqa: E402
 
 search_module = sys.modules["optimize.search"]  # `import optimize.search` gives the function
 RESTARTS = 4
@@ -53,12 +52,10 @@ def main() -> int:
         "N+ slide, feasibility 40 (new default)": (make_solver("lbfgs", 100, **_DEFAULT_STOPPING), False),
     }
     for d, key in GROUPS:
-        problems = dict(bench_optimize._draw_groups(np.random.default_rng(0), d, 1000, [1, 2, 3]))[key]
-        batch = batch_problems(problems, force_limit=bench_optimize.FORCE_LIMIT, min_normal_force=bench_optimize.MIN_NORMAL_FORCE)
+        problems, batch = shape_group(d, key)
         count = len(problems)
         starts = search_module._batch_starts(batch, jax.random.split(jax.random.key(0), count), RESTARTS, True)
-        lanes = jax.tree.map(lambda x: x.reshape((count * RESTARTS,) + x.shape[2:]), starts)
-        lane_problem = jnp.repeat(jnp.arange(count, dtype=jnp.int32), RESTARTS)
+        lanes, lane_problem = as_lanes(starts, count, RESTARTS)
 
         def run(solver):  # noqa: ANN001, ANN202
             return jax.block_until_ready(solve_lanes(batch, lane_problem, lanes, weights, solver, width=count * RESTARTS))

@@ -29,10 +29,27 @@ import numpy as np  # noqa: E402
 
 import bench_optimize  # noqa: E402  (beside this script)
 from optimize._lanes import solve_lanes  # noqa: E402
-from optimize._solve import _DEFAULT_STOPPING, default_solver, make_solver  # noqa: E402
+from optimize._solve import _DEFAULT_STOPPING, make_solver  # noqa: E402
 from optimize.random_problems import batch_problems  # noqa: E402
 
 search_module = sys.modules["optimize.search"]  # `import optimize.search` gives the function
+
+
+def shape_group(d: int, key: tuple[int, int], count: int = 1000):  # noqa: ANN201
+    """The problems of ``bench_optimize.py``'s draw (``count`` problems of dimension
+    ``d``) in the shape group ``key = (n_a, n_av)``, and their batch (its budget and
+    minimum normal force); ``None`` when the draw has no such group."""
+    groups = dict(bench_optimize._draw_groups(np.random.default_rng(0), d, count, [1, 2, 3]))
+    if key not in groups:
+        return None, sorted(groups)
+    problems = groups[key]
+    return problems, batch_problems(problems, force_limit=bench_optimize.FORCE_LIMIT, min_normal_force=bench_optimize.MIN_NORMAL_FORCE)
+
+
+def as_lanes(starts, count: int, restarts: int):  # noqa: ANN001, ANN201
+    """``search_batch``'s lanes: the ``(count, restarts, ...)`` starts flattened, and each lane's problem index."""
+    lanes = jax.tree.map(lambda x: x.reshape((count * restarts,) + x.shape[2:]), starts)
+    return lanes, jnp.repeat(jnp.arange(count, dtype=jnp.int32), restarts)
 
 
 def _timed(fn, *args):  # noqa: ANN001, ANN202
@@ -50,25 +67,22 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--feasibility-steps", type=int, default=0)
     parser.add_argument("--out", default=None, help="an .npz of each problem's best S_crash and status")
     args = parser.parse_args(argv)
-    groups = dict(bench_optimize._draw_groups(np.random.default_rng(0), args.dims, args.count, [1, 2, 3]))
     key = tuple(int(x) for x in args.group.split(","))
-    if key not in groups:
-        print(f"--group: no shape group {key}; there are {sorted(groups)}", file=sys.stderr)
+    problems, batch = shape_group(args.dims, key, args.count)
+    if problems is None:
+        print(f"--group: no shape group {key}; there are {batch}", file=sys.stderr)
         return 2
-    problems = groups[key]
-    batch = batch_problems(problems, force_limit=bench_optimize.FORCE_LIMIT, min_normal_force=bench_optimize.MIN_NORMAL_FORCE)
     count, restarts, weights = len(problems), args.restarts, bench_optimize.WEIGHTS
     stopping = dict(_DEFAULT_STOPPING)
     if args.feasibility_steps:
         stopping["feasibility_steps"] = args.feasibility_steps
-    solver = make_solver("lbfgs", 100, **stopping) if args.feasibility_steps else default_solver()
+    solver = make_solver("lbfgs", max_steps=100, **stopping)  # default_solver() unless --feasibility-steps
     keys = jax.random.split(jax.random.key(0), count)
-    lane_problem = jnp.repeat(jnp.arange(count, dtype=jnp.int32), restarts)
     print(f"d={args.dims} group n_a={key[0]} n_av={key[1]}: {count} problems, {restarts} restarts, "
           f"feasibility_steps {stopping['feasibility_steps']}, load1 {os.getloadavg()[0]:.1f}", flush=True)
     for run in ("compile", "timed"):
         starts, starts_s = _timed(search_module._batch_starts, batch, keys, restarts, True)
-        lanes = jax.tree.map(lambda x: x.reshape((count * restarts,) + x.shape[2:]), starts)
+        lanes, lane_problem = as_lanes(starts, count, restarts)
         states, lanes_s = _timed(lambda: solve_lanes(batch, lane_problem, lanes, weights, solver, width=count * restarts))
         best, best_s = _timed(search_module._best_of_lanes, batch, starts, states, weights, True, "weighted")
         total = starts_s + lanes_s + best_s

@@ -99,6 +99,12 @@ def slide_score_from_local(local_velocity: Float[Array, " d"], scale: Float[Arra
     return cos_cone - ratio
 
 
+def _check_shape(name: str, value: Array | None, shape: tuple[int, ...], meaning: str) -> None:
+    """A precomputed optional argument must have its static shape (checked at trace time)."""
+    if value is not None and tuple(value.shape) != shape:
+        raise ValueError(f"{name}: expected shape {shape} {meaning}, got {tuple(value.shape)}")
+
+
 def local_velocity_commands(
     system: ContactSystem, action: Action, stacked_pinv: Array | None = None, normal_leverage: Array | None = None
 ) -> tuple[Array, Array]:
@@ -131,6 +137,8 @@ def local_velocity_commands(
     """
     l, d, n = system.jacobian.shape
     n_av = action.C.shape[0]
+    _check_shape("stacked_pinv", stacked_pinv, (n, n_av + l * d), "(n, n_av + l d): Lambda^+")
+    _check_shape("normal_leverage", normal_leverage, (l,), "(l,): one per contact")
     stacked, rhs = velocity_constraint(system, action)
     stacked_pinv = _linalg.pinv(stacked) if stacked_pinv is None else stacked_pinv
     particular = stacked_pinv @ rhs
@@ -196,6 +204,7 @@ def contact_scores(system: ContactSystem, action: Action, contact_force: Array, 
     unmasked sliding scores ``(l,)`` if the caller computed them already (default
     :func:`slide_score`).
     """
+    _check_shape("slide", slide, (system.n_contacts,), "(l,): one per contact")
     slide = slide_score(system, action) if slide is None else slide
     active = system.active
     stick_mask = jnp.logical_and(active, ~system.sliding)

@@ -139,8 +139,8 @@ def score_terms(action: Action, problem: ActionProblem, temperature: Array) -> S
         system, action, problem.force_particular, problem.force_null_projector, problem.force_cutoff
     )
     # The core's masked contact scores, the sliding ones from the problem's N^+ (optimize._velocity).
-    slide = slide_scores(system, action, problem.natural_pinv, problem.natural_projector)
-    exact = contact_scores(system, action, contact_force, slide)
+    unmasked_slide = slide_scores(system, action, problem.natural_pinv, problem.natural_projector)
+    exact = contact_scores(system, action, contact_force, unmasked_slide)
     crash = crash_surrogate(system, action.C, temperature, problem.natural_projector)
     engage, stick, slide = exact.engage, exact.stick, exact.slide
     args = jnp.concatenate([crash[None], engage - problem.min_normal_force, stick, slide])

@@ -379,9 +379,9 @@ def default_solver() -> Solver:
     line search costs every lane what the slowest lane's costs; without it a step
     costs one evaluation. A start whose feasibility penalty stalls (less than 0.1 %
     lower over 10 steps; 1e-5 while only its forces move), or is still infeasible
-    after 40 steps, stops there, and the barrier phase stops at a relative change of 1e-6: on the benchmark's problems
-    these stop most solves within 40 steps, which :func:`optimize.search_batch`'s lane schedule turns into time
-    (docs/optimize.md).
+    after 40 steps, stops there, and the barrier phase stops at a relative change of
+    1e-6: on the benchmark's problems these stop most solves within 40 steps, which
+    :func:`optimize.search_batch`'s lane schedule turns into time (docs/optimize.md).
     """
     return make_solver("lbfgs", max_steps=100, **_DEFAULT_STOPPING)
 

@@ -11,6 +11,7 @@ import jaxscore
 import reference
 from random_systems import largest_problem_groups
 from jaxscore._nominal import natural_constraint, velocity_constraint
+from jaxscore._scores import contact_scores
 from optimize._frames import params_to_action, random_params
 from optimize._velocity import slide_scores, stacked_pinv
 from optimize.random_problems import batch_problems, random_problem, to_problem
@@ -123,3 +124,18 @@ def test_vmap_over_each_argument_equals_single_calls():
         np.testing.assert_allclose(np.asarray(batched[index]), np.asarray(single), atol=1e-12)
         action_on_first = slide_scores(first.system, action, first.natural_pinv, first.natural_projector)
         np.testing.assert_allclose(np.asarray(over_actions[index]), np.asarray(action_on_first), atol=1e-12)
+
+
+def test_precomputed_pieces_of_the_wrong_shape_are_one_line_errors():
+    """The core's optional precomputed arguments name themselves and their shape."""
+    problem = _planar_problem()
+    _, action = _random_action(problem, jax.random.key(2))
+    system = problem.system
+    l, d, n = system.jacobian.shape
+    good = stacked_pinv(action.C, problem.natural_pinv, problem.natural_projector, jnp.asarray(1e-12))
+    with pytest.raises(ValueError, match=r"stacked_pinv: expected shape \(%d, %d\)" % (n, action.C.shape[0] + l * d)):
+        jaxscore.local_velocity_commands(system, action, good[:, 1:])
+    with pytest.raises(ValueError, match="normal_leverage: expected shape"):
+        jaxscore.local_velocity_commands(system, action, good, jnp.zeros(l + 1))
+    with pytest.raises(ValueError, match="slide: expected shape"):
+        contact_scores(system, action, jnp.zeros((l, d)), jnp.zeros(l - 1))

@@ -1,22 +1,29 @@
-"""Benchmark: the lane solves of one shape group before and after this commit's two speed-ups, interleaved in one process.
+"""Benchmark: the lane solves of one shape group before and after a speed-up, interleaved in one process.
 
 This machine's speed drifts by tens of percent within minutes, so two whole
-benchmark runs one after another do not compare. Here the three variants solve the
-same lanes (the same starts, computed once) and are timed in turn, three times each:
+benchmark runs one after another do not compare. Here the variants solve the
+same lanes (the same starts, computed once) and are timed in turn, three times each.
+
+``--compare slide`` (the sixth session's two speed-ups):
 
 * before: the core's sliding score (an SVD of ``Lambda`` per evaluation) and the
   feasibility phase limited only by ``max_steps`` (100);
 * ``N^+`` slide: :mod:`optimize._velocity`'s ``Lambda^+`` from the problem's ``N^+``;
 * new default: that, and ``feasibility_steps = 40`` (:func:`optimize.default_solver`).
 
-The "before" objective is traced with :func:`optimize._objective.slide_scores`
-patched to the core's :func:`jaxscore.slide_score`, so one process holds both.
+``--compare forces`` (the seventh session's): the force solve of
+:mod:`optimize._equilibrium` by an SVD of ``M = D_a P_a`` (before) and by an
+``eigh`` of ``M M^T`` (now), both with :func:`optimize.default_solver`.
+
+A "before" objective is traced with the function it replaces patched into
+:mod:`optimize._objective`, so one process holds both.
 
 Usage::
 
-    .venv/bin/python benchmarks/bench_lanes_ab.py | tee benchmarks/results/lanes_ab_cpu.txt
+    .venv/bin/python benchmarks/bench_lanes_ab.py --compare forces | tee -a benchmarks/results/lanes_ab_cpu.txt
 """
 
+import argparse
 import sys
 import time
 
@@ -27,6 +34,7 @@ import numpy as np  # noqa: E402
 
 import bench_optimize  # noqa: E402  (beside this script)
 import optimize._objective as objective_module  # noqa: E402
+from bench_objective import svd_forces  # noqa: E402  (beside this script)
 from bench_search_parts import as_lanes, shape_group  # noqa: E402  (beside this script)
 from jaxscore._scores import slide_score  # noqa: E402
 from optimize._lanes import solve_lanes  # noqa: E402
@@ -41,16 +49,30 @@ def _core_slide(system, action, natural_pinv, natural_projector):  # noqa: ANN00
     return slide_score(system, action)
 
 
-def main() -> int:
-    weights = bench_optimize.WEIGHTS
-    before_stopping = dict(_DEFAULT_STOPPING, feasibility_steps=100)
+def _variants(compare: str) -> dict:
+    """name -> (solver, {objective-module attribute: replacement while tracing})."""
     # Distinct make_solver calls (keyword vs positional max_steps: separate cache
     # entries), so each variant compiles its own step.
-    variants = {
-        "before (core slide, feasibility 100)": (make_solver("lbfgs", max_steps=100, **before_stopping), True),
-        "N+ slide, feasibility 100": (make_solver("lbfgs", 100, **before_stopping), False),
-        "N+ slide, feasibility 40 (new default)": (make_solver("lbfgs", 100, **_DEFAULT_STOPPING), False),
+    if compare == "slide":
+        before_stopping = dict(_DEFAULT_STOPPING, feasibility_steps=100)
+        return {
+            "before (core slide, feasibility 100)": (make_solver("lbfgs", max_steps=100, **before_stopping), {"slide_scores": _core_slide}),
+            "N+ slide, feasibility 100": (make_solver("lbfgs", 100, **before_stopping), {}),
+            "N+ slide, feasibility 40 (new default)": (make_solver("lbfgs", 100, **_DEFAULT_STOPPING), {}),
+        }
+    return {
+        "before (SVD of M)": (make_solver("lbfgs", max_steps=100, **_DEFAULT_STOPPING), {"least_norm_contact_forces": svd_forces}),
+        "eigh of M M^T (new)": (make_solver("lbfgs", 100, **_DEFAULT_STOPPING), {}),
     }
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--compare", choices=("slide", "forces"), default="forces")
+    args = parser.parse_args(argv)
+    weights = bench_optimize.WEIGHTS
+    variants = _variants(args.compare)
+    print(f"# {' '.join(sys.argv)}, {time.strftime('%Y-%m-%dT%H:%M:%SZ', time.gmtime())}, load1 {_load():.2f} at start", flush=True)
     for d, key in GROUPS:
         problems, batch = shape_group(d, key)
         count = len(problems)
@@ -61,14 +83,15 @@ def main() -> int:
             return jax.block_until_ready(solve_lanes(batch, lane_problem, lanes, weights, solver, width=count * RESTARTS))
 
         finals = {}
-        for name, (solver, core) in variants.items():  # the first call compiles
-            original = objective_module.slide_scores
-            if core:
-                objective_module.slide_scores = _core_slide
+        for name, (solver, patches) in variants.items():  # the first call compiles
+            originals = {attr: getattr(objective_module, attr) for attr in patches}
+            for attr, replacement in patches.items():
+                setattr(objective_module, attr, replacement)
             try:
                 finals[name] = run(solver)
             finally:
-                objective_module.slide_scores = original
+                for attr, original in originals.items():
+                    setattr(objective_module, attr, original)
         times: dict = {name: [] for name in variants}
         for _ in range(3):
             for name, (solver, _) in variants.items():
@@ -81,7 +104,17 @@ def main() -> int:
             steps = np.asarray(finals[name].step)
             median = np.median(times[name])
             print(f"   {name:40s} {1e3 * median / count:6.1f} ms/problem  x{base / median:.2f}  mean lane steps {steps.mean():.1f}", flush=True)
+        names = list(variants)
+        if args.compare == "forces":  # same results? (the best phase of each lane, and its loss)
+            a, b = finals[names[0]], finals[names[1]]
+            same_phase = np.mean(np.asarray(a.best_phase) == np.asarray(b.best_phase))
+            print(f"   lanes ending in the same phase: {100 * same_phase:.1f} %; load1 {_load():.2f}", flush=True)
     return 0
+
+
+def _load() -> float:
+    with open("/proc/loadavg") as f:
+        return float(f.read().split()[0])
 
 
 if __name__ == "__main__":

@@ -1,8 +1,9 @@
 """Benchmark: cost of one objective evaluation, and of its force and sliding solves, per instance.
 
 The force solve of the optimizer (:mod:`optimize._equilibrium`, the action-independent
-part done once per problem) against the core's full pseudo-inverse
-(:func:`jaxscore._nominal.nominal_forces`); the sliding scores from the problem's
+part done once per problem, then an ``eigh`` of the small Gram ``M M^T``) against the
+core's full pseudo-inverse (:func:`jaxscore._nominal.nominal_forces`) and against the
+same reduced solve by an SVD of ``M`` (the optimizer's before the seventh session); the sliding scores from the problem's
 ``N^+`` (:mod:`optimize._velocity`) against the core's SVD of ``Lambda``
 (:func:`jaxscore.slide_score`); value and gradient, side by side in one process on the
 same batch of random Table-I problems (one shape group); and the whole objective's
@@ -35,6 +36,7 @@ from optimize._frames import params_to_action, random_params  # noqa: E402
 from optimize._velocity import slide_scores  # noqa: E402
 from optimize._objective import Weights, feasibility_penalty, feasible, objective_from_terms, terms_at  # noqa: E402
 from optimize.random_problems import batch_problems, random_problem  # noqa: E402
+from jaxscore import _linalg  # noqa: E402
 from _results import write_results  # noqa: E402  (benchmarks/_results.py, beside this script)
 
 WEIGHTS = Weights(crash=1.0, barrier=1e-5)
@@ -56,6 +58,22 @@ def _reduced_forces(params, problem):  # noqa: ANN001, ANN202
     )
 
 
+def svd_forces(system, action, particular, null_projector, cutoff):  # noqa: ANN001, ANN201
+    """The reduced force solve before the seventh session: ``x_0 + P M^+ r``, ``M^+`` by an SVD of ``M``."""
+    l, d, n = system.jacobian.shape
+    contacts = l * d
+    direction = action.D[:, n - system.n_actuated :]
+    free = direction @ null_projector[contacts:, :]
+    rhs = action.b_D - direction @ particular[contacts:]
+    solution = particular + null_projector @ (_linalg.pinv_with_cutoff(free, cutoff) @ rhs)
+    return solution[:contacts].reshape(l, d)
+
+
+def _reduced_svd_forces(params, problem):  # noqa: ANN001, ANN202
+    action = params_to_action(params, problem)
+    return svd_forces(problem.system, action, problem.force_particular, problem.force_null_projector, problem.force_cutoff)
+
+
 def _core_slide(params, problem):  # noqa: ANN001, ANN202
     return slide_score(problem.system, params_to_action(params, problem))
 
@@ -71,7 +89,7 @@ def _squared(fn):  # noqa: ANN001, ANN202
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--count", type=int, default=1000)
-    parser.add_argument("--cases", default="2:2,3:1", help="d:n_fingers pairs")
+    parser.add_argument("--cases", default="2:2,3:1,3:3", help="d:n_fingers pairs")
     parser.add_argument("--out", default=None)
     args = parser.parse_args(argv)
     report: dict = {"machine": f"{platform.machine()} cpus={os.cpu_count()} load1_start={os.getloadavg()[0]:.1f}",
@@ -89,8 +107,10 @@ def main(argv: list[str] | None = None) -> int:
         params = jax.vmap(random_params)(batch, jax.random.split(jax.random.key(0), args.count))
         fns = {
             "forces_full_pinv": jax.vmap(_full_forces),
+            "forces_reduced_svd": jax.vmap(_reduced_svd_forces),
             "forces_reduced": jax.vmap(_reduced_forces),
             "forces_full_pinv_grad": jax.vmap(jax.grad(_squared(_full_forces))),
+            "forces_reduced_svd_grad": jax.vmap(jax.grad(_squared(_reduced_svd_forces))),
             "forces_reduced_grad": jax.vmap(jax.grad(_squared(_reduced_forces))),
             "slide_core_svd": jax.vmap(_core_slide),
             "slide_natural_pinv": jax.vmap(_natural_pinv_slide),
@@ -116,9 +136,11 @@ def main(argv: list[str] | None = None) -> int:
             lines.append(f"  {name:26s} {row['us_per_instance_median']:8.1f} us/instance  load {row['load1']:.1f}")
         lines.append(f"  ratio full/reduced: value {rows['forces_full_pinv']['us_per_instance_median'] / rows['forces_reduced']['us_per_instance_median']:.1f}x, "
                      f"gradient {rows['forces_full_pinv_grad']['us_per_instance_median'] / rows['forces_reduced_grad']['us_per_instance_median']:.1f}x")
+        lines.append(f"  ratio reduced svd/eigh: value {rows['forces_reduced_svd']['us_per_instance_median'] / rows['forces_reduced']['us_per_instance_median']:.1f}x, "
+                     f"gradient {rows['forces_reduced_svd_grad']['us_per_instance_median'] / rows['forces_reduced_grad']['us_per_instance_median']:.1f}x")
         lines.append(f"  ratio slide svd/natural_pinv: value {rows['slide_core_svd']['us_per_instance_median'] / rows['slide_natural_pinv']['us_per_instance_median']:.1f}x, "
                      f"gradient {rows['slide_core_svd_grad']['us_per_instance_median'] / rows['slide_natural_pinv_grad']['us_per_instance_median']:.1f}x")
-        print("\n".join(lines[-13:]), flush=True)
+        print("\n".join(lines[-(len(rows) + 4):]), flush=True)
     if args.out:
         write_results(args.out, report, lines)
     return 0

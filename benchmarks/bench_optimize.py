@@ -12,7 +12,9 @@ exclude compilation.
 Reported per method and dimension: S_crash, min S_slide, min S_engage, min S_stick
 of the returned action (medians), the share of problems with every score positive,
 and for ours the share with S_crash >= OCHS's - 1e-3; time per problem amortized
-over each batch, and one problem alone (after compilation).
+over each batch, and one problem alone (after compilation): the first ``--single``
+problems of every shape group, each the median of 3 calls, summarized by the
+median, 90th percentile and maximum over all of them.
 
 Usage::
 
@@ -86,7 +88,7 @@ def solver_from_args(args: argparse.Namespace):  # noqa: ANN201
     return make_solver("adam", max_steps=args.adam_steps, learning_rate=args.adam_lr)
 
 
-def run_group(problems: list, args: argparse.Namespace, single: bool) -> dict:
+def run_group(problems: list, args: argparse.Namespace, single: int) -> dict:
     batch = batch_problems(problems, force_limit=FORCE_LIMIT, min_normal_force=MIN_NORMAL_FORCE)
     count = len(problems)
     keys = jax.random.split(jax.random.key(args.seed), count)
@@ -129,39 +131,16 @@ def run_group(problems: list, args: argparse.Namespace, single: bool) -> dict:
         result[name] = summary
     if not single:
         return result
-    # One problem alone, after compilation (ours: all restarts of one search). Only in
-    # the first group of a dimension: each batch shape is one more compilation.
-    one = jax.tree.map(lambda x: x[:1], batch)
-    compiled, _ = _compiled(ours, one, keys[:1])
-    _timed(compiled, one, keys[:1])
-    times = [_timed(compiled, one, keys[:1])[1] for _ in range(3)]
-    result["ours"]["single_s"] = float(np.median(times))
+    # Problems alone, after compilation (ours: all restarts of one search): the first
+    # `single` of the group, each the median of 3 calls. One compilation per group.
+    compiled, _ = _compiled(ours, jax.tree.map(lambda x: x[:1], batch), keys[:1])
+    times = []
+    for index in range(min(single, count)):
+        one = jax.tree.map(lambda x: x[index : index + 1], batch)
+        _timed(compiled, one, keys[index : index + 1])
+        times.append(float(np.median([_timed(compiled, one, keys[index : index + 1])[1] for _ in range(3)])))
+    result["ours"]["single_s"] = np.asarray(times)
     return result
-
-
-def _draw_groups(rng: np.random.Generator, d: int, count: int, fingers: list[int]) -> list:
-    groups: dict = collections.defaultdict(list)
-    for _ in range(count):
-        p = random_problem(rng, d, int(rng.choice(fingers)))
-        groups[(p.n_actuated, p.n_av)].append(p)
-    return sorted(groups.items())
-
-
-def _save_group(path: str, key: tuple, result: dict) -> None:
-    os.makedirs(os.path.dirname(path) or ".", exist_ok=True)
-    flat = {f"{m}__{k}": np.asarray(v) for m in ("ours", "hs3", "ochs") for k, v in result[m].items()}
-    np.savez_compressed(path, n_a=key[0], n_av=key[1], count=result["count"], load1_after=os.getloadavg()[0], **flat)
-
-
-def _load_group(path: str) -> tuple[tuple, dict]:
-    data = np.load(path)
-    result: dict = {"count": int(data["count"]), "load1_after": float(data["load1_after"])}
-    for name in data.files:
-        if "__" in name:
-            method, key = name.split("__")
-            value = data[name]
-            result.setdefault(method, {})[key] = float(value) if value.ndim == 0 else value
-    return (int(data["n_a"]), int(data["n_av"])), result
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -178,6 +157,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--adam-lr", type=float, default=0.1)
     parser.add_argument("--infeasible-rank", choices=("weighted", "fewest_negative"), default="weighted")
     parser.add_argument("--schedule", choices=("lanes", "chunks"), default="lanes", help="search_batch's schedule")
+    parser.add_argument("--single", type=int, default=5, help="problems per shape group timed alone (0: none)")
     parser.add_argument("--only-groups", default=None, help="comma-separated group indices: run these, save each")
     parser.add_argument("--merge", action="store_true", help="summarize the saved groups of --out")
     parser.add_argument("--out", default=None, help="write OUT.json and OUT.txt")
@@ -211,7 +191,7 @@ def main(argv: list[str] | None = None) -> int:
             if args.only_groups is not None and index not in {int(i) for i in args.only_groups.split(",")}:
                 continue
             print(f"d={d} n_a={key[0]} n_av={key[1]}: {len(problems)} problems", file=sys.stderr, flush=True)
-            result = run_group(problems, args, single=index == 0)
+            result = run_group(problems, args, single=args.single)
             result["load1_after"] = os.getloadavg()[0]
             if args.only_groups is not None:
                 _save_group(path, key, result)
@@ -231,7 +211,10 @@ def main(argv: list[str] | None = None) -> int:
                 f"min engage {s['median_min_engage']:.3f}  min stick {s['median_min_stick']:.3f}  "
                 f"all>0 {100 * s['all_positive_share']:.1f}%  {s['amortized_ms_per_problem']:.2f} ms/problem (batch)"
             )
-        lines.append(f"  ours single problem (after compile): {stats['ours']['single_problem_ms_median']:.1f} ms")
+        o = stats["ours"]
+        lines.append(f"  ours single problem (after compile), {o['single_problems_timed']} problems: median "
+                     f"{o['single_problem_ms_median']:.1f} ms, 90th percentile {o['single_problem_ms_p90']:.1f} ms, "
+                     f"max {o['single_problem_ms_max']:.1f} ms")
         lines.append("  targets: " + json.dumps(stats["targets"]))
         _write(args.out, report, lines)
     return 0
@@ -247,6 +230,8 @@ def summarize(results: list) -> tuple[dict, dict]:
     for (n_a, n_av), result in results:
         detail.append({"n_a": n_a, "n_av": n_av, "count": result["count"], "load1_after": result["load1_after"],
                        **{f"{m}_{k}": result[m][k] for m in ("ours", "hs3", "ochs") for k in ("run_s", "compile_s")}})
+        if "single_s" in result["ours"]:
+            detail[-1]["ours_single_ms"] = [1e3 * float(t) for t in np.atleast_1d(result["ours"]["single_s"])]
         for method in ("ours", "hs3", "ochs"):
             for key, value in result[method].items():
                 if key in ("run_s", "compile_s", "single_s"):
@@ -255,7 +240,7 @@ def summarize(results: list) -> tuple[dict, dict]:
             run_s[method] += result[method]["run_s"]
             compile_s[method] += result[method]["compile_s"]
         if "single_s" in result["ours"]:
-            singles.append(result["ours"]["single_s"])
+            singles.append(np.atleast_1d(result["ours"]["single_s"]))
     data = {k: np.concatenate(v) for k, v in merged.items()}
     count = len(data[("ours", "crash")])
     stats: dict = {"count": count, "groups": len(results), "group_detail": detail}
@@ -269,7 +254,11 @@ def summarize(results: list) -> tuple[dict, dict]:
             "amortized_ms_per_problem": 1e3 * run_s[method] / count,
             "compile_s_total": compile_s[method],
         }
-    stats["ours"]["single_problem_ms_median"] = 1e3 * float(np.median(singles))
+    singles = 1e3 * np.concatenate(singles) if singles else np.full(1, np.nan)
+    stats["ours"]["single_problem_ms_median"] = float(np.median(singles))
+    stats["ours"]["single_problem_ms_p90"] = float(np.percentile(singles, 90))
+    stats["ours"]["single_problem_ms_max"] = float(np.max(singles))
+    stats["ours"]["single_problems_timed"] = int(np.sum(np.isfinite(singles)))
     guards = data[("hs3", "guards_met")] | data[("ochs", "guards_met")]
     ours_pos = data[("ours", "positive")]
     baseline_pos = data[("hs3", "positive")] | data[("ochs", "positive")]

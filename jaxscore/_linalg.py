@@ -102,6 +102,33 @@ def _psd_range_projector_jvp(primals: tuple[Array, Array], tangents: tuple[Array
     return projector, half + half.T
 
 
+@jax.custom_jvp
+def psd_pinv(gram: Float[Array, "k k"], cutoff: Float[Array, ""]) -> Float[Array, "k k"]:
+    """Pseudo-inverse of a symmetric PSD ``G`` keeping eigenvalues above the absolute ``cutoff``.
+
+    For ``M^+ = M^T (M M^T)^+`` through the small Gram ``G = M M^T``: a ``k x k``
+    ``eigh`` is several times cheaper than an SVD of a wide ``M`` on CPU, at the
+    price of resolving ``M``'s singular values only down to about
+    ``sqrt(cutoff)`` (the eigenvalues of ``G`` carry rounding of about ``eps |G|``).
+    Custom JVP (constant rank, ``P = G G^+``): ``d(G^+) = -G^+ dG G^+ + (I - P) dG
+    G^+2 + G^+2 dG (I - P)``, finite at repeated eigenvalues (no eigenvector
+    derivatives).
+    """
+    _, pseudo_inverse = _psd_range_projector_and_pinv(gram, cutoff)
+    return pseudo_inverse
+
+
+@psd_pinv.defjvp
+def _psd_pinv_jvp(primals: tuple[Array, Array], tangents: tuple[Array, Array]) -> tuple[Array, Array]:
+    gram, cutoff = primals
+    gram_dot, _ = tangents  # the cutoff is a rank decision: no derivative
+    gram_dot = (gram_dot + gram_dot.T) / 2
+    projector, pseudo_inverse = _psd_range_projector_and_pinv(gram, cutoff)
+    complement = jnp.eye(gram.shape[0], dtype=gram.dtype) - projector
+    half = complement @ gram_dot @ (pseudo_inverse @ pseudo_inverse)
+    return pseudo_inverse, -pseudo_inverse @ gram_dot @ pseudo_inverse + half + half.T
+
+
 def rank_from_projector(projector: Float[Array, "n n"]) -> Array:
     """Rank of a matrix from its row-space projector (its trace, rounded)."""
     return jnp.round(jnp.trace(projector)).astype(jnp.int32)

@@ -69,7 +69,23 @@ def least_norm_contact_forces(
     contacts = l * d
     n_u = n - system.n_actuated
     direction = action.D[:, n_u:]  # D_a
-    free = direction @ null_projector[contacts:, :]  # M = D_a P_a
     rhs = action.b_D - direction @ particular[contacts:]
-    solution = particular + null_projector @ (_linalg.pinv_with_cutoff(free, cutoff) @ rhs)
-    return solution[:contacts].reshape(l, d)
+    # M^+ = M^T (M M^T)^+ with M M^T = D_a P_aa D_a^T (P is a projector), and P M^T =
+    # P_{:,a} D_a^T: one n_af x n_af eigh instead of an SVD of the n_af x k matrix M.
+    gram = direction @ null_projector[contacts:, contacts:] @ direction.T
+    y = direction.T @ (_linalg.psd_pinv(gram, _gram_cutoff(cutoff, gram.shape[0], particular.shape[0])) @ rhs)
+    return (particular[:contacts] + null_projector[:contacts, contacts:] @ y).reshape(l, d)
+
+
+def _gram_cutoff(cutoff: Array, n_af: int, k: int) -> Array:
+    """Eigenvalue cutoff for ``M M^T``: ``cutoff^2``, or its rounding floor if larger.
+
+    ``|M| <= 1`` (``D_a`` has orthonormal rows, ``P`` is a projector), so the
+    eigenvalues of ``M M^T`` carry rounding of about ``k eps``; below the floor
+    ``rank_rtol`` a direction is dropped, as ``M^+`` drops singular values below
+    ``cutoff``. So ``M``'s singular values are resolved down to about ``sqrt(rank_rtol)``
+    (1e-7 in float64) instead of ``cutoff`` (about 1e-13): a force direction that
+    equilibrium all but fixes, which ``A^+`` would answer with forces of ``1e7`` times
+    the command or more, is dropped here.
+    """
+    return jnp.maximum(cutoff * cutoff, _linalg.rank_rtol(cutoff.dtype, n_af, k))

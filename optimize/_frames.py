@@ -137,7 +137,9 @@ def random_params(problem: ActionProblem, key: Array, b_D: Array | None = None) 
     """
     n_a = problem.system.n_actuated
     dtype = problem.basis.dtype
-    base = _block_rotation(jax.random.normal(key, (n_a, n_a), dtype), problem)
+    # A Gaussian matrix in the actuated coordinates, then into the basis: the same
+    # frame Q whatever basis the SVD returned for the problem (LAPACK builds differ).
+    base = _block_rotation(problem.basis.T @ jax.random.normal(key, (n_a, n_a), dtype), problem)
     return _with_force(base, problem, b_D)
 
 

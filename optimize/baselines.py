@@ -5,7 +5,7 @@
   rank(N)``; ``B_c = Null([Null([N; G])^T; [I_nu 0]])``; projected gradient descent
   on unit columns ``c_i = B_c k_i`` minimizing
   ``sum_{i != j} (c_i^T c_j)^2 - sum_i |Null(N)^T c_i|^2`` (50 iterations, step 0.1,
-  ``k`` started uniform in ``[0, 1]``, several random starts, lowest cost wins);
+  several random starts, lowest cost wins);
   ``R_a = [Null(C_a)^T; C_a]``; ``b_C = C v*``.
 * **OCHS** -- Hou & Mason's orthogonal-complement hybrid servoing (ICRA 2021):
   ``U = Null(N)`` as orthonormal rows; ``U_bar`` orthonormal rows spanning the
@@ -20,7 +20,11 @@ optimizer). That is HS's QP (minimize ``|eta_af|^2``). OCHS's paper minimizes
 (a qpax QP on the same constraint rows).
 
 Deviations, on purpose: HS uses the exact gradient of its cost (the reference
-MATLAB code drops a factor 2 on the pair term); HS's ``C`` rows are unit but not
+MATLAB code drops a factor 2 on the pair term); HS's starts are uniform in
+``[0, 1]`` in the actuated coordinates, projected into ``B_c``'s span (the paper
+draws ``k`` uniform in ``[0, 1]`` in ``B_c``'s coordinates, but an SVD basis of a
+subspace differs between LAPACK builds, and so did HS's result after its 50
+iterations: by 1.4e-3 in the block's finger direction on two machines); HS's ``C`` rows are unit but not
 orthonormalized, as in the paper. Ranks use :func:`optimize.goal.rank_tolerance`.
 
 Null-space bases come from SVDs here (no gradients flow through the baselines).
@@ -113,8 +117,9 @@ def _null_projector(matrix: Array) -> Array:
     return jnp.eye(matrix.shape[1], dtype=matrix.dtype) - _linalg.row_space_projector(matrix)
 
 
-def hs(problem: ActionProblem, key: Array, starts: int = 3, friction_facets: int = 8) -> Baseline:
-    """HS (ICRA 2019) with ``starts`` random starts (HS3: ``starts=3``).
+def hs(problem: ActionProblem, key: Array, starts: int = 3, friction_facets: int = 8, iterations: int = HS_ITERATIONS) -> Baseline:
+    """HS (ICRA 2019) with ``starts`` random starts (HS3: ``starts=3``) of ``iterations``
+    projected gradient steps each (the paper's 50 by default).
 
     Examples:
       >>> import jax, jax.numpy as jnp, jaxscore
@@ -144,12 +149,14 @@ def hs(problem: ActionProblem, key: Array, starts: int = 3, friction_facets: int
         return k / jnp.maximum(jnp.linalg.norm(k, axis=0, keepdims=True), 1e-30)
 
     def descend(key: Array) -> tuple[Array, Array]:
-        k = normalize(jax.random.uniform(key, (n_a, n_av), dtype))
+        # Uniform in [0, 1] in the actuated coordinates, then into the basis: the same
+        # start whatever basis the SVD returns (it differs between LAPACK builds).
+        k = normalize(basis.T @ jax.random.uniform(key, (n_a, n_av), dtype))
 
         def body(_: int, k: Array) -> Array:
             return normalize(k - HS_STEP * jax.grad(cost)(k))
 
-        k = jax.lax.fori_loop(0, HS_ITERATIONS, body, k)
+        k = jax.lax.fori_loop(0, iterations, body, k)
         return k, cost(k)
 
     ks, costs = jax.vmap(descend)(jax.random.split(key, starts))

@@ -7,7 +7,8 @@ points in ``[-1, 1]^d`` and random unit normals; the object's weight (1 kg, 9.81
 m/s^2) along ``-y`` / ``-z``; ``mu`` uniform in ``[0.3, 1.0]``.
 
 The goal is feasible by construction: ``v_goal`` is a random motion in ``Null(N)``
-with the object moving, some actuated velocity command realizes it (else redrawn), ``G = [I 0]`` selects the object's twist and ``b_G`` is
+(a standard normal vector projected onto it, so the draw depends on the seed
+alone, not on the LAPACK build's choice of a basis) with the object moving, some actuated velocity command realizes it (else redrawn), ``G = [I 0]`` selects the object's twist and ``b_G`` is
 ``v_goal``'s; sliding contacts slide along ``v_goal``'s tangential velocity (a
 problem is redrawn when some sliding contact would not slide, or the object cannot
 move). Contact slots are padded (``active = False``) to ``3 + 3 * n_fingers`` so
@@ -124,12 +125,17 @@ def random_problem(rng: np.random.Generator, d: int, n_fingers: int, max_tries: 
         jacobian = np.stack(rows)
         sliding_arr = np.array(sliding)
         natural = np.concatenate([jacobian[i] if not sliding_arr[i] else jacobian[i][:1] for i in range(l)])
-        _, s, vt = np.linalg.svd(natural)
         rank_n = _rank(natural)
-        null = vt[rank_n:]
-        if null.shape[0] == 0:
+        if rank_n == n:
             continue
-        v_goal = null.T @ rng.normal(size=null.shape[0])
+        # The projection of a standard normal vector onto Null(N): isotropic in
+        # Null(N), and free of any basis of it. (Coefficients in an SVD basis of
+        # Null(N) drew different problems from the same seed on two machines: the
+        # basis's signs and rotation depend on the LAPACK build.)
+        _, _, vt = np.linalg.svd(natural)
+        row_space = vt[:rank_n]
+        z = rng.normal(size=n)
+        v_goal = z - row_space.T @ (row_space @ z)
         moving = np.linalg.norm(v_goal[:body])
         if moving < 1e-3 * np.linalg.norm(v_goal):
             continue

@@ -25,26 +25,35 @@ def _finger_direction(action):
 
 
 def test_block_pushed_right_velocity_is_the_finger_horizontal(block):
-    """Both baselines command the finger's horizontal direction (up to sign), b_C = C v*."""
-    for out in (jax.jit(ochs)(block), jax.jit(lambda p: hs(p, jax.random.key(0)))(block)):
-        np.testing.assert_allclose(_finger_direction(out.action), [1.0, 0.0], atol=1e-3)
+    """Both baselines command the finger's horizontal direction (up to sign), b_C = C v*.
+
+    HS's projected gradient descent converges to it: with 200 iterations to 1e-6.
+    The paper's 50 leave it within 5e-3 (2.8e-3 from this start), with its cost
+    within 1e-5 of the optimum -1/2 (the finger's whole direction in Null(N))."""
+    outs = (jax.jit(ochs)(block), jax.jit(lambda p: hs(p, jax.random.key(0), iterations=200))(block))
+    for out in outs:
+        np.testing.assert_allclose(_finger_direction(out.action), [1.0, 0.0], atol=1e-6)
         np.testing.assert_array_equal(np.asarray(out.action.C)[0, :3], 0.0)
         # b_C = C v* with v* = (1, 0, 0, 1, 0): the finger moves right at 1 m/s.
         np.testing.assert_allclose(out.action.b_C, out.action.C @ jnp.array([1.0, 0, 0, 1, 0]), atol=1e-12)
-        np.testing.assert_allclose(np.abs(np.asarray(out.action.D)[0, 3:]), [0.0, 1.0], atol=1e-3)
+        np.testing.assert_allclose(np.abs(np.asarray(out.action.D)[0, 3:]), [0.0, 1.0], atol=1e-6)
         assert bool(out.guards_met)
         included, _, _ = goal_inclusion(block.system, out.action, block.goal_matrix, block.goal_rhs)
         assert bool(included)
         scores = jaxscore.scores(block.system, out.action)
         assert np.all(np.asarray(scores.engage) >= 1.0 - 1e-6)  # min normal force guard
         assert float(scores.stick[2]) >= -1e-6  # friction-cone guard at the finger
+    paper = jax.jit(lambda p: hs(p, jax.random.key(0)))(block)
+    np.testing.assert_allclose(_finger_direction(paper.action), [1.0, 0.0], atol=5e-3)
+    assert abs(float(paper.cost) + 0.5) < 1e-5
 
 
 def test_block_force_is_the_least_norm_one(block):
     """HS's QP minimizes |b_D|: the finger's friction must carry the ground's
-    0.3 (mg + b_D), so |b_D| = 0.3 mg / (0.8 - 0.3) = 5.886 N (pressing down)."""
-    out = jax.jit(lambda p: hs(p, jax.random.key(0)))(block)
-    np.testing.assert_allclose(np.abs(np.asarray(out.action.b_D)), [5.886], atol=1e-3)
+    0.3 (mg + b_D), so |b_D| = 0.3 mg / (0.8 - 0.3) = 5.886 N (pressing down), once
+    HS's direction has converged (200 iterations; the paper's 50 give 5.899 N here)."""
+    out = jax.jit(lambda p: hs(p, jax.random.key(0), iterations=200))(block)
+    np.testing.assert_allclose(np.abs(np.asarray(out.action.b_D)), [5.886], atol=1e-6)
     pressing = float(out.action.D[0, 4] * out.action.b_D[0])
     assert pressing < 0  # the finger pushes down on the block
 

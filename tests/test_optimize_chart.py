@@ -212,3 +212,58 @@ def test_params_from_action_keeps_the_commanded_force_when_D_flips():
     back = params_to_action(params_from_action(problem, flipped, jax.random.key(9)), problem)
     np.testing.assert_allclose(back.D.T @ back.b_D, action.D.T @ action.b_D, atol=1e-9)
     np.testing.assert_allclose(back.C, action.C, atol=1e-10)
+
+
+@pytest.mark.parametrize("d", [2, 3])
+def test_random_problems_do_not_depend_on_the_svd_basis(d, monkeypatch):
+    """The benchmark's draw depends on the seed alone: with every SVD's singular
+    vectors sign-flipped and its null-space rows rotated (as another LAPACK build may
+    return them), the same seed draws the same problems."""
+    reference_draw = _random_problems(6, d, 2, seed=70 + d)
+    original_svd = np.linalg.svd
+    flips = np.random.default_rng(0)
+
+    def other_basis(a, full_matrices=True, compute_uv=True, **kwargs):  # noqa: ANN001, ANN202
+        if not compute_uv:
+            return original_svd(a, full_matrices=full_matrices, compute_uv=False, **kwargs)
+        u, s, vt = original_svd(a, full_matrices=full_matrices, **kwargs)
+        signs = flips.choice([-1.0, 1.0], size=len(s))
+        u = u.copy()
+        u[:, : len(s)] *= signs
+        vt = vt.copy()
+        vt[: len(s)] *= signs[:, None]
+        rank = int(np.sum(s > 1e-10 * max(s[0], 1.0)))
+        null = vt[rank:]
+        if null.shape[0] > 1:  # another orthonormal basis of the null space
+            q, _ = np.linalg.qr(flips.normal(size=(null.shape[0], null.shape[0])))
+            vt[rank:] = q @ null
+        return u, s, vt
+
+    monkeypatch.setattr(np.linalg, "svd", other_basis)
+    other_draw = _random_problems(6, d, 2, seed=70 + d)
+    for ours, theirs in zip(reference_draw, other_draw, strict=True):
+        np.testing.assert_allclose(theirs.jacobian, ours.jacobian, atol=1e-12)
+        np.testing.assert_allclose(theirs.b_G, ours.b_G, atol=1e-9)
+        np.testing.assert_allclose(theirs.slide_direction, ours.slide_direction, atol=1e-9)
+        assert theirs.n_av == ours.n_av
+
+
+def test_random_frames_do_not_depend_on_the_basis():
+    """``random_params`` draws the same frame ``Q`` (actuated coordinates) whatever
+    orthonormal basis of each block the problem carries, so the optimizer's random
+    starts do not change with the LAPACK build that computed the basis."""
+    import dataclasses
+
+    from optimize._frames import frame
+
+    problem = to_problem(_random_problems(1, 3, 2, seed=5)[0])
+    r, n_a = int(problem.n_compatible), problem.system.n_actuated
+    rng = np.random.default_rng(1)
+    rotation = np.zeros((n_a, n_a))
+    rotation[:r, :r] = np.linalg.qr(rng.normal(size=(r, r)))[0]
+    rotation[r:, r:] = np.linalg.qr(rng.normal(size=(n_a - r, n_a - r)))[0]
+    other = dataclasses.replace(problem, basis=problem.basis @ jnp.asarray(rotation))
+    for seed in range(3):
+        key = jax.random.key(seed)
+        ours, theirs = frame(random_params(problem, key), problem), frame(random_params(other, key), other)
+        np.testing.assert_allclose(theirs, ours, atol=1e-12)

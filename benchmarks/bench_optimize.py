@@ -142,6 +142,30 @@ def run_group(problems: list, args: argparse.Namespace, single: int) -> dict:
     result["ours"]["single_s"] = np.asarray(times)
     return result
 
+def _draw_groups(rng: np.random.Generator, d: int, count: int, fingers: list[int]) -> list:
+    groups: dict = collections.defaultdict(list)
+    for _ in range(count):
+        p = random_problem(rng, d, int(rng.choice(fingers)))
+        groups[(p.n_actuated, p.n_av)].append(p)
+    return sorted(groups.items())
+
+
+def _save_group(path: str, key: tuple, result: dict) -> None:
+    os.makedirs(os.path.dirname(path) or ".", exist_ok=True)
+    flat = {f"{m}__{k}": np.asarray(v) for m in ("ours", "hs3", "ochs") for k, v in result[m].items()}
+    np.savez_compressed(path, n_a=key[0], n_av=key[1], count=result["count"], load1_after=os.getloadavg()[0], **flat)
+
+
+def _load_group(path: str) -> tuple[tuple, dict]:
+    data = np.load(path)
+    result: dict = {"count": int(data["count"]), "load1_after": float(data["load1_after"])}
+    for name in data.files:
+        if "__" in name:
+            method, key = name.split("__")
+            value = data[name]
+            result.setdefault(method, {})[key] = float(value) if value.ndim == 0 else value
+    return (int(data["n_a"]), int(data["n_av"])), result
+
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])

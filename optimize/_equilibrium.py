@@ -14,8 +14,12 @@ every solution is ``x_0 + P y``, and since ``x_0`` is orthogonal to ``Null(A_0)`
 with ``D_a``, ``P_a``, ``x_0,a`` the actuated parts. ``x_0`` and ``P`` are computed
 once per problem (:func:`static_forces`, kept in :class:`optimize.goal.ActionProblem`);
 each evaluation then takes the pseudo-inverse of the ``n_af x cols`` matrix ``M``
-instead of the whole ``A``: 7.1x faster, 5.6x with the gradient, on planar
-two-finger problems (``benchmarks/results/objective_cpu.txt``).
+instead of the whole ``A``, and that through ``M^+ = M^T (M M^T)^+``: an ``eigh`` of
+the ``n_af x n_af`` Gram ``M M^T = D_a P_aa D_a^T`` (:func:`jaxscore._linalg.psd_pinv`)
+instead of an SVD of ``M``. Against the whole ``A^+``: 15.4x faster, 8.3x with the
+gradient (planar two-finger problems), 17.4x and 12.2x (spatial three-finger); against
+the SVD of ``M``: 2.4x and 1.3x, 3.5x and 3.1x (``benchmarks/bench_objective.py``,
+1000 problems vmapped, ``benchmarks/results/objective_cpu.txt``).
 
 Equal to :func:`jaxscore.nominal`'s forces whenever ``A x = b`` is consistent (an
 equilibrium exists); where it is not, both are least-squares compromises, of

@@ -29,10 +29,12 @@ accepts is inside the true cone (conservative by a factor ``cos(pi/K)`` on ``mu`
 Solver. qpax (``qpax.solve_qp``, a primal-dual interior point method in JAX:
 jit-, vmap-friendly). We call it twice per problem, both times on well-posed QPs:
 
-1. phase 1, ``min t + eps/2 (|b|^2 + t^2)`` s.t. ``G b - h <= t``, ``t >= 0``: always
+1. phase 1, ``min t + W u + eps/2 (|b|^2 + t^2 + u^2)`` s.t. ``G b - h <= t`` on the
+   guard rows, ``<= u`` on the budget rows, ``t, u >= 0`` (``W = 1e3``, an exact
+   penalty: ``u = 0`` wherever the budget admits a command in equilibrium): always
    feasible, so the interior point method always converges; ``t`` is the smallest
    achievable violation. ``t > tol``: the constraints can't be met (status
-   ``INFEASIBLE``) and this least-violation ``b_D`` is returned;
+   ``INFEASIBLE``) and this least-violation ``b_D``, within the budget, is returned;
 2. the QP above; its solution is accepted only after checking the KKT conditions
    ourselves (qpax's own ``converged`` flag is unreliable here: it floors ``s`` and
    ``z`` at ``sqrt(eps)``, so its complementarity residual never gets below that).
@@ -80,6 +82,10 @@ _MAX_ITER = 60
 # Phase-1 weight of |b|^2 + t^2 relative to t, in units where the constraint data is
 # O(1): small enough that t is the smallest violation to ~1e-6 of the data scale.
 _PHASE1_REGULARIZATION = 1e-6
+# Phase 1's weight on the budget's violation against the guards' (both in units of
+# the normalized rows): larger than any multiplier of the budget rows on the
+# benchmark's problems, so the penalty is exact there (budget met whenever it can be).
+_BUDGET_PENALTY = 1e3
 
 
 class ForceCommand(NamedTuple):
@@ -112,6 +118,8 @@ class ForceConstraints(NamedTuple):
     """How much of a row's slack one unit of score margin takes: 1 for a normal row
     (``lambda_n - n_min``), ``sqrt(1 + mu^2)`` for a cone facet (eq. 20's ``cos(arctan
     mu)``), 0 for a budget row (used by :func:`margin_force_command`)."""
+    budget: Bool[Array, " p"]
+    """Which rows are the budget's ``|b_D|_inf <= max_force`` (used ones only)."""
 
 
 class ForceResponse(NamedTuple):
@@ -230,6 +238,7 @@ def force_constraints(
         bound=jnp.where(used_all, jnp.concatenate(bounds), 1.0),
         used=used_all,
         margin_weight=jnp.where(used_all, jnp.concatenate(weights), 0.0),
+        budget=used_all & (jnp.arange(rows_all.shape[0]) >= rows_all.shape[0] - (2 * n_af if max_force is not None else 0)),
     )
 
 
@@ -358,8 +367,9 @@ def force_command(
     Returns:
       A :class:`ForceCommand`. Where the constraints can't be met, ``feasible`` is
       ``False``, ``status`` is ``INFEASIBLE`` and ``b_D`` is the command closest to
-      meeting them (smallest largest distance to a constraint's half-space, in
-      ``b_D`` space); ``violation`` says by how much, in contact-force units.
+      meeting the guards (smallest largest distance to a constraint's half-space, in
+      ``b_D`` space) within the budget (unless no command in equilibrium is);
+      ``violation`` says by how much, in contact-force units.
 
     Examples:
       >>> import dataclasses, jaxscore
@@ -402,18 +412,23 @@ def force_command(
         status = jnp.where(solved, SOLVED, INFEASIBLE)
     else:
         p = unit_rows.shape[0]
-        # Phase 1 over (b', t): least largest violation t >= 0 (always feasible).
+        # Phase 1 over (b', t, u): least largest guard violation t >= 0 and budget
+        # violation u >= 0, u weighted _BUDGET_PENALTY (always feasible). The budget
+        # is a hard limit: an exact penalty, so u = 0 wherever the budget admits an
+        # equilibrium command (t alone on every row let the least-violation command
+        # of infeasible guards exceed the budget, by up to 1.9x on the benchmark).
         reg = _PHASE1_REGULARIZATION
-        phase1_Q = reg * jnp.eye(n_af + 1, dtype=dtype)
-        phase1_q = jnp.zeros(n_af + 1, dtype).at[n_af].set(1.0)
+        is_budget = constraints.budget[:, None]
+        phase1_Q = reg * jnp.eye(n_af + 2, dtype=dtype)
+        phase1_q = jnp.zeros(n_af + 2, dtype).at[n_af].set(1.0).at[n_af + 1].set(_BUDGET_PENALTY)
         phase1_G = jnp.concatenate(
             [
-                jnp.concatenate([unit_rows, -jnp.ones((p, 1), dtype)], axis=1),
-                jnp.zeros((1, n_af + 1), dtype).at[0, n_af].set(-1.0),
+                jnp.concatenate([unit_rows, jnp.where(is_budget, 0.0, -1.0), jnp.where(is_budget, -1.0, 0.0)], axis=1),
+                jnp.zeros((2, n_af + 2), dtype).at[0, n_af].set(-1.0).at[1, n_af + 1].set(-1.0),
             ],
             axis=0,
         )
-        phase1_h = jnp.concatenate([scaled_bound, jnp.zeros(1, dtype)])
+        phase1_h = jnp.concatenate([scaled_bound, jnp.zeros(2, dtype)])
         phase1_x, _ = _qp(phase1_Q, phase1_q, phase1_G, phase1_h)
         phase1_finite = jnp.all(jnp.isfinite(phase1_x))
         phase1_b = jnp.where(phase1_finite, phase1_x[:n_af], 0.0)

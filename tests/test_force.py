@@ -226,6 +226,10 @@ def test_infeasible_budget_is_reported(block_results):
     assert int(command.status) == INFEASIBLE and not bool(command.feasible)
     assert float(command.violation) > 0.1
     assert all(np.all(np.isfinite(np.asarray(x))) for x in command)
+    # The least-violation command keeps the budget (a hard limit): it presses as hard
+    # as it may, 3 N, leaving the finger's cone violated instead.
+    np.testing.assert_allclose(abs(float(command.b_D[0])), 3.0, atol=1e-6)
+    assert abs(float(command.b_D[0])) <= 3.0 + 1e-9
     roomy = block_results["budget_enough"]
     assert int(roomy.status) == SOLVED and bool(roomy.feasible)
     np.testing.assert_allclose(float(roomy.b_D[0]), float(block_results["press_centre"].b_D[0]), rtol=1e-9)

@@ -222,6 +222,7 @@ def force_constraints(
     bounds = [normal_bound, cone_bound.reshape(l * k)]
     used = [normal_used, cone_used.reshape(l * k)]
     weights = [jnp.ones(l, dtype), jnp.repeat(jnp.sqrt(1.0 + system.mu**2), k)]
+    is_budget = [jnp.zeros(l, bool), jnp.zeros(l * k, bool)]
     if max_force is not None:
         budget = jnp.broadcast_to(jnp.asarray(max_force, dtype), (n_af,))
         eye = jnp.eye(n_af, dtype=dtype)
@@ -230,6 +231,7 @@ def force_constraints(
         bounds += [jnp.where(finite, budget, 1.0)] * 2
         used += [finite, finite]
         weights += [jnp.zeros(2 * n_af, dtype)]
+        is_budget += [jnp.ones(2 * n_af, bool)]
     rows_all = jnp.concatenate(rows, axis=0)
     used_all = jnp.concatenate(used)
     return ForceConstraints(
@@ -238,7 +240,7 @@ def force_constraints(
         bound=jnp.where(used_all, jnp.concatenate(bounds), 1.0),
         used=used_all,
         margin_weight=jnp.where(used_all, jnp.concatenate(weights), 0.0),
-        budget=used_all & (jnp.arange(rows_all.shape[0]) >= rows_all.shape[0] - (2 * n_af if max_force is not None else 0)),
+        budget=used_all & jnp.concatenate(is_budget),
     )
 
 

@@ -336,3 +336,15 @@ def rank_margins(system, action) -> tuple[float, float]:
         if np.any(rel <= tol):
             dropped = min(dropped, float(tol / max(np.max(rel[rel <= tol]), 1e-300)))
     return kept, dropped
+
+
+# Reject the rare systems with a near-ambiguous rank decision (a genuine singular value
+# within 1000x of its cut-off, or a rounding-level one within 3x): there two correct
+# implementations may legitimately disagree. About 1% of physical systems.
+KEPT_MARGIN, DROPPED_MARGIN = 1e3, 3.0
+
+
+def clear_rank_decisions(system, action) -> bool:
+    """Every rank decision clears :func:`rank_margins` by ``KEPT_MARGIN`` / ``DROPPED_MARGIN``."""
+    kept, dropped = rank_margins(system, action)
+    return kept >= KEPT_MARGIN and dropped >= DROPPED_MARGIN

@@ -127,3 +127,34 @@ def test_pinv_with_cutoff_matches_numpy_and_drops_rounding_sized_matrices():
     unit = jnp.zeros_like(a).at[1, 2].set(1.0)
     central = (pinv_with_cutoff(a + h * unit, 1e-12) - pinv_with_cutoff(a - h * unit, 1e-12)) / (2 * h)
     np.testing.assert_allclose(forward[..., 1, 2], central, atol=1e-7)
+
+
+def test_psd_pinv_matches_numpy_with_finite_gradients_under_vmap():
+    """``psd_pinv`` (the force solve's ``(M M^T)^+``): numpy's pinv on a rank-deficient
+    Gram, rounding-sized eigenvalues dropped by the absolute cutoff, jacfwd = jacrev =
+    central differences, finite gradients at repeated eigenvalues, and vmap."""
+    from jaxscore._linalg import psd_pinv
+
+    rng = np.random.default_rng(1)
+    wide = rng.normal(size=(5, 3))
+    gram = jnp.asarray(wide @ wide.T)  # rank 3 of 5: two eigenvalues at rounding level
+    cutoff = jnp.asarray(1e-10)
+    np.testing.assert_allclose(psd_pinv(gram, cutoff), np.linalg.pinv(np.asarray(gram), hermitian=True), atol=1e-10)
+    assert float(jnp.abs(psd_pinv(1e-13 * gram, cutoff)).max()) == 0.0  # below the cutoff: nothing kept
+
+    def symmetric(x):  # noqa: ANN001, ANN202  (perturb within the symmetric matrices)
+        return psd_pinv(gram + (x + x.T) / 2, cutoff)
+
+    zero = jnp.zeros_like(gram)
+    forward, reverse = jax.jacfwd(symmetric)(zero), jax.jacrev(symmetric)(zero)
+    np.testing.assert_allclose(forward, reverse, atol=1e-9)
+    # Central differences along a direction that keeps the rank (inside the range).
+    direction = jnp.asarray(wide @ np.diag([0.3, -0.2, 0.5]) @ wide.T)
+    h = 1e-6
+    central = (psd_pinv(gram + h * direction, cutoff) - psd_pinv(gram - h * direction, cutoff)) / (2 * h)
+    np.testing.assert_allclose(jnp.tensordot(forward, direction, axes=2), central, atol=1e-6)
+    repeated = jnp.diag(jnp.asarray([1.0, 1.0, 0.0]))  # repeated and zero eigenvalues
+    grad = jax.grad(lambda g: jnp.sum(psd_pinv(g, cutoff) ** 2))(repeated)
+    assert bool(jnp.all(jnp.isfinite(grad)))
+    batch = jnp.stack([gram, 2.0 * gram, gram + jnp.eye(5)])
+    np.testing.assert_allclose(jax.vmap(psd_pinv, in_axes=(0, None))(batch, cutoff), jnp.stack([psd_pinv(g, cutoff) for g in batch]), atol=1e-12)

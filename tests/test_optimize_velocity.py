@@ -33,7 +33,7 @@ def _ours(problem, key):  # noqa: ANN001, ANN202
 @pytest.mark.parametrize("d", [2, 3])
 def test_matches_the_reference_where_crash_is_positive(d):
     """On 200-300 random problems and actions per dimension: where the reference
-    S_crash exceeds 1e-3 and every rank decision is clear (``reference.rank_margins``,
+    S_crash exceeds 1e-3 and every rank decision is clear (``reference.clear_rank_decisions``,
     the bar of tests/test_reference.py), our ``Lambda^+`` equals numpy's ``pinv([C;
     N])`` and our sliding scores equal the reference's eq. (33) at every active
     sliding contact. (Two of the skipped spatial actions, a singular value of ``K``
@@ -50,8 +50,7 @@ def test_matches_the_reference_where_crash_is_positive(d):
             s, a = reference._as_numpy(system, action)
             if reference.crash_score(s, a) <= 1e-3:
                 continue
-            kept, dropped = reference.rank_margins(system, action)
-            if kept < 1e3 or dropped < 3.0:  # near-ambiguous rank decision (as tests/test_reference.py)
+            if not reference.clear_rank_decisions(system, action):  # near-ambiguous (as tests/test_reference.py)
                 continue
             stacked = np.asarray(velocity_constraint(system, action)[0])
             expected = reference.pinv(stacked)

@@ -20,15 +20,8 @@ import jaxscore
 
 SYSTEMS_PER_SHAPE = 50  # x 10 shapes = 500 systems
 TOLERANCE = 1e-8  # absolute, or relative to the quantity's scale when that is > 1
-# Reject the rare systems with a near-ambiguous rank decision (a genuine singular value
-# within 1000x of its cut-off, or a rounding-level one within 3x): there two correct
-# implementations may legitimately disagree. About 1% of physical systems.
-KEPT_MARGIN, DROPPED_MARGIN = 1e3, 3.0
-
-
-def _accept(system, action) -> bool:
-    kept, dropped = reference.rank_margins(system, action)
-    return kept >= KEPT_MARGIN and dropped >= DROPPED_MARGIN
+# Systems with a near-ambiguous rank decision are rejected (reference.clear_rank_decisions).
+_accept = reference.clear_rank_decisions
 
 
 @jax.jit

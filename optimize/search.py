@@ -43,7 +43,7 @@ from jaxscore._scores import crash_score
 
 from ._frames import ActionParams, _force_parameter, params_from_action, params_to_action, random_params
 from ._objective import Weights, crash_surrogate
-from ._lanes import solve_lanes
+from ._lanes import _take, solve_lanes
 from ._solve import RESULTS, Solution, Solver, default_solver, finish, solution_of, solve
 from .baselines import ochs
 from ._velocity import slide_scores
@@ -132,6 +132,49 @@ def _with_margin_force(problem: ActionProblem, params: ActionParams) -> ActionPa
     return params._replace(force=jnp.where(take, force, params.force))
 
 
+def _rescore_priority(problem: ActionProblem, solutions: Solution) -> Array:
+    """Which solve of a problem to re-score with the margin LP's force command
+    (:func:`_rescored`): the highest value; ``-inf`` where none should be.
+
+    Only where no solve of the problem has every score positive, and only solves
+    that ended with ``S_crash`` and every ``S_slide`` positive (those depend on the
+    velocity command alone: the LP cannot change them). Among those, the one whose
+    smallest engaging / sticking margin is largest, the nearest to forces that work.
+    """
+    scores = solutions.scores
+    slide = jnp.min(jnp.where(scores.slide_mask, scores.slide, jnp.inf), axis=-1)
+    engage = jnp.min(jnp.where(scores.engage_mask, scores.engage - problem.min_normal_force, jnp.inf), axis=-1)
+    stick = jnp.min(jnp.where(scores.stick_mask, scores.stick, jnp.inf), axis=-1)
+    solved = (solutions.status == RESULTS.successful) | (solutions.status == RESULTS.max_steps_reached)
+    wanted = (solutions.status == RESULTS.scores_negative) & (scores.crash > 0) & (slide > 0) & ~jnp.any(solved)
+    margin = jnp.minimum(engage, stick)
+    return jnp.where(wanted & ~jnp.isnan(margin), margin, -jnp.inf)
+
+
+def _rescored(problem: ActionProblem, solution: Solution, weights: Weights, wanted: Array) -> Solution:
+    """``solution`` with the force command of :func:`_with_margin_force` for its
+    velocity command where ``wanted``, else ``solution`` itself: one more candidate
+    for :func:`best_of`.
+
+    The feasibility phase moves frames and forces together within its step limit and
+    can stop with an engaging or sticking score negative where the LP finds forces
+    that make them all positive for that same velocity command (planar benchmark
+    problem 549: docs/optimize.md). A re-scored solve is an action like any other
+    (exact scores, goal check, status; ``max_steps_reached`` where every score is
+    positive, since its solve did not converge there): it wins only by the ranking.
+    """
+    params = _with_margin_force(problem, solution.params)
+    again = finish(params, problem, weights, solution.steps, solution.converged)
+    return jax.tree.map(lambda new, old: jnp.where(wanted, new, old), again, solution)
+
+
+def _rescore_one(problem: ActionProblem, solutions: Solution, weights: Weights) -> Solution:
+    """:func:`_rescored` of the solve of highest :func:`_rescore_priority` (axis 0 of length 1)."""
+    priority = _rescore_priority(problem, solutions)
+    chosen = jnp.argmax(priority)
+    return jax.tree.map(lambda x: x[None], _rescored(problem, _take(solutions, chosen), weights, priority[chosen] > -jnp.inf))
+
+
 INFEASIBLE_RANKS = ("weighted", "fewest_negative")
 
 
@@ -197,14 +240,23 @@ def search(
 
 
 def best_of(
-    problem: ActionProblem, starts: ActionParams, solutions: Solution, weights: Weights, from_ochs: bool, infeasible_rank: str
+    problem: ActionProblem,
+    starts: ActionParams,
+    solutions: Solution,
+    weights: Weights,
+    from_ochs: bool,
+    infeasible_rank: str,
+    rescored: Solution | None = None,
 ) -> Solution:
-    """The best of the solves of ``starts`` (and, with ``from_ochs``, of the OCHS start itself)."""
+    """The best of the solves of ``starts``, of one re-scored with the margin LP's
+    force command (``rescored``, stacked on axis 0; default :func:`_rescore_one`) and,
+    with ``from_ochs``, of the OCHS start itself."""
+    extra = [_rescore_one(problem, solutions, weights) if rescored is None else rescored]
     if from_ochs and problem.n_av > 0:
         first = jax.tree.map(lambda x: x[0], starts)
         zero = jnp.zeros((), jnp.int32)
-        start = finish(first, problem, weights, zero, jnp.zeros((), bool))
-        solutions = jax.tree.map(lambda xs, x: jnp.concatenate([xs, x[None]], axis=0), solutions, start)
+        extra.append(jax.tree.map(lambda x: x[None], finish(first, problem, weights, zero, jnp.zeros((), bool))))
+    solutions = jax.tree.map(lambda *xs: jnp.concatenate(xs, axis=0), solutions, *extra)
     best = jnp.argmax(_merit(solutions, problem, weights, infeasible_rank))
     return jax.tree.map(lambda x: x[best], solutions)
 
@@ -227,18 +279,74 @@ def _batch_starts(problems: ActionProblem, keys: Array, restarts: int, from_ochs
     return jax.vmap(lambda p, k: initial_params(p, k, restarts, from_ochs))(problems, keys)
 
 
+@jax.jit
+def _lane_solutions(problems: ActionProblem, lane_problem: Array, states: Any, weights: Weights) -> Solution:
+    return jax.vmap(lambda index, state: solution_of(state, _take(problems, index), weights))(lane_problem, states)
+
+
+@jax.jit
+def _lane_priorities(problems: ActionProblem, solutions: Solution) -> Array:
+    """:func:`_rescore_priority` of every lane, ``(count * restarts,)``."""
+    count = jax.tree.leaves(problems)[0].shape[0]
+    per_problem = jax.tree.map(lambda x: x.reshape((count, -1) + x.shape[1:]), solutions)
+    return jax.vmap(_rescore_priority)(problems, per_problem).reshape(-1)
+
+
+@jax.jit
+def _rescore_lanes(problems: ActionProblem, lane_problem: Array, solutions: Solution, weights: Weights) -> Solution:
+    def one(index: Array, solution: Solution) -> Solution:
+        return _rescored(_take(problems, index), solution, weights, jnp.ones((), bool))
+
+    return jax.vmap(one)(lane_problem, solutions)
+
+
+def _padded_size(count: int) -> int:
+    """``count`` rounded up to ``2^k * (1, 1.25, 1.5 or 1.75)`` (at least 8): at most
+    25 % padding and four compiled sizes per doubling."""
+    size = 8
+    while size < count:
+        octave = 1 << (size.bit_length() - 1)
+        size += octave // 4
+    return size
+
+
+def _rescored_lanes(problems: ActionProblem, restarts: int, solutions: Solution, weights: Weights) -> Solution:
+    """:func:`_rescore_one` of every problem (``(count, 1)`` leading axes), with one
+    LP per problem that needs it rather than one per problem: its lane is chosen on
+    the host, the chosen lanes re-scored in one call (padded to few sizes) and the
+    others' first lane kept as it is (the same candidate again)."""
+    count = jax.tree.leaves(problems)[0].shape[0]
+    priority = np.asarray(_lane_priorities(problems, solutions)).reshape(count, restarts)
+    chosen = np.argmax(priority, axis=1)  # the first of equals, as jnp.argmax
+    wanted = np.flatnonzero(priority[np.arange(count), chosen] > -np.inf)
+    lanes = np.arange(count) * restarts + np.where(np.isin(np.arange(count), wanted), chosen, 0)
+    candidates = _take(solutions, jnp.asarray(lanes))
+    if wanted.size:
+        size = _padded_size(wanted.size)
+        rows = np.concatenate([wanted, np.full(size - wanted.size, wanted[0])])
+        index = jnp.asarray(rows)
+        rescored = _rescore_lanes(problems, index.astype(jnp.int32), _take(candidates, index), weights)
+        candidates = jax.tree.map(lambda x, r: x.at[index].set(r), candidates, rescored)
+    return jax.tree.map(lambda x: x[:, None], candidates)
+
+
 @functools.partial(jax.jit, static_argnames=("from_ochs", "infeasible_rank"))
 def _best_of_lanes(
-    problems: ActionProblem, starts: ActionParams, states: Any, weights: Weights, from_ochs: bool, infeasible_rank: str
+    problems: ActionProblem,
+    starts: ActionParams,
+    solutions: Solution,
+    rescored: Solution,
+    weights: Weights,
+    from_ochs: bool,
+    infeasible_rank: str,
 ) -> Solution:
     count, restarts = jax.tree.leaves(starts)[0].shape[:2]
-    states = jax.tree.map(lambda x: x.reshape((count, restarts) + x.shape[1:]), states)
+    per_problem = jax.tree.map(lambda x: x.reshape((count, restarts) + x.shape[1:]), solutions)
 
-    def one(problem: ActionProblem, problem_starts: ActionParams, problem_states: Any) -> Solution:
-        solutions = jax.vmap(lambda state: solution_of(state, problem, weights))(problem_states)
-        return best_of(problem, problem_starts, solutions, weights, from_ochs, infeasible_rank)
+    def one(problem: ActionProblem, problem_starts: ActionParams, solves: Solution, again: Solution) -> Solution:
+        return best_of(problem, problem_starts, solves, weights, from_ochs, infeasible_rank, rescored=again)
 
-    return jax.vmap(one)(problems, starts, states)
+    return jax.vmap(one)(problems, starts, per_problem, rescored)
 
 
 SCHEDULES = ("lanes", "chunks")
@@ -295,7 +403,9 @@ def search_batch(
         lanes = jax.tree.map(lambda x: x.reshape((count * restarts,) + x.shape[2:]), starts)
         lane_problem = jnp.repeat(jnp.arange(count, dtype=jnp.int32), restarts)
         states = solve_lanes(problems, lane_problem, lanes, weights, solver, width=size * restarts, progress=progress)
-        return _best_of_lanes(problems, starts, states, weights, from_ochs, infeasible_rank)
+        solutions = _lane_solutions(problems, jnp.asarray(lane_problem), states, weights)
+        rescored = _rescored_lanes(problems, restarts, solutions, weights)
+        return _best_of_lanes(problems, starts, solutions, rescored, weights, from_ochs, infeasible_rank)
     chunks = range(0, count, size)
     if progress:
         from tqdm import tqdm

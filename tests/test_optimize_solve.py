@@ -355,3 +355,70 @@ def test_random_starts_are_the_best_screened_frame_by_velocity_scores():
     for i in range(3):
         one = _screened_frame(problem, keys[i], SCREEN)
         np.testing.assert_allclose(np.asarray(batched.base[i]), np.asarray(one.base), atol=1e-12)
+
+
+def _finished(problem, alphas, forces):
+    """Solutions (unconverged, as a solve that ran out of steps) of the block's frames
+    at finger angles ``alphas`` with force commands ``forces``."""
+    from optimize._solve import finish
+
+    params = jax.vmap(lambda a, b: alpha_params(problem, a, b))(jnp.asarray(alphas), jnp.asarray(forces))
+    return jax.vmap(lambda p: finish(p, problem, WEIGHTS, jnp.zeros((), jnp.int32), jnp.zeros((), bool)))(params)
+
+
+def test_best_of_rescores_a_force_short_solve_with_the_margin_lp():
+    """Solves that end with S_crash and S_slide positive but a sticking or engaging
+    score negative (here: the finger pushes too little) get one more candidate: the
+    velocity command of the one nearest to working forces, with the margin LP's force
+    command. It has every score positive, so it wins; once any solve has every score
+    positive, no solve is re-scored."""
+    from optimize.search import _rescore_priority, best_of
+
+    problem = block_problem()
+    solutions = _finished(problem, [0.3, 0.0], [0.5, -1.0])
+    assert np.all(np.asarray(solutions.status) == RESULTS.scores_negative)
+    assert np.all(np.asarray(solutions.scores.crash) > 0)
+    slide = np.where(solutions.scores.slide_mask, solutions.scores.slide, np.inf).min(axis=1)
+    assert np.all(slide > 0)
+    priority = np.asarray(_rescore_priority(problem, solutions))
+    assert np.all(np.isfinite(priority)) and int(np.argmax(priority)) == 1  # the larger smallest force margin
+    starts = solutions.params
+    best = best_of(problem, starts, solutions, WEIGHTS, False, "weighted")
+    assert int(best.status) == RESULTS.max_steps_reached, int(best.status)
+    np.testing.assert_allclose(np.asarray(best.action.C), np.asarray(solutions.action.C[1]), atol=1e-12)
+    exact = jaxscore.scores(problem.system, best.action)
+    assert float(jnp.min(jnp.where(exact.engage_mask, exact.engage - problem.min_normal_force, jnp.inf))) > 0
+    assert float(jnp.min(jnp.where(exact.stick_mask, exact.stick, jnp.inf))) > 0
+    assert float(jnp.max(jnp.abs(best.action.b_D))) <= problem.force_limit
+
+    # A solve with every score positive: nothing is re-scored, and it wins.
+    mixed = _finished(problem, [0.3, 0.0, 0.1], [0.5, -1.0, -30.0])
+    assert int(mixed.status[2]) == RESULTS.max_steps_reached
+    assert np.all(np.asarray(_rescore_priority(problem, mixed)) == -np.inf)
+    best = best_of(problem, mixed.params, mixed, WEIGHTS, False, "weighted")
+    np.testing.assert_allclose(np.asarray(best.action.b_D), np.asarray(mixed.action.b_D[2]), atol=1e-12)
+
+
+def test_lane_schedule_rescores_the_lanes_the_single_search_would():
+    """search_batch's lanes schedule picks the lanes to re-score on the host and
+    re-scores only those; the candidates equal vmap of the in-graph choice."""
+    from optimize.search import _rescore_one, _rescored_lanes
+
+    problems = [block_problem(p_x=x) for x in (-0.2, 0.1, 0.3)]
+    per_problem = [
+        _finished(problems[0], [0.3, 0.0], [0.5, -1.0]),  # both short of forces
+        _finished(problems[1], [0.1, 0.0], [-30.0, -1.0]),  # one solved: none re-scored
+        _finished(problems[2], [0.2, -0.1], [5.0, 0.5]),
+    ]
+    stacked = jax.tree.map(lambda *x: jnp.stack(x), *problems)
+    solutions = jax.tree.map(lambda *x: jnp.stack(x), *per_problem)
+    in_graph = jax.vmap(lambda p, s: _rescore_one(p, s, WEIGHTS))(stacked, solutions)
+    lanes = _rescored_lanes(stacked, 2, jax.tree.map(lambda x: x.reshape((6,) + x.shape[2:]), solutions), WEIGHTS)
+    np.testing.assert_array_equal(np.asarray(lanes.status), np.asarray(in_graph.status))
+    # Re-scored where every lane is short of forces; problem 1's candidate is its
+    # lane 0 as it was (the solved one).
+    assert np.all(np.asarray(lanes.status)[:, 0] == RESULTS.max_steps_reached)
+    assert float(lanes.action.b_D[1, 0, 0]) == float(solutions.action.b_D[1, 0, 0])
+    assert np.all(np.asarray(lanes.action.b_D[[0, 2], 0]) != np.asarray(solutions.action.b_D[[0, 2], 0]))
+    np.testing.assert_allclose(np.asarray(lanes.action.b_D), np.asarray(in_graph.action.b_D), rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(np.asarray(lanes.action.C), np.asarray(in_graph.action.C), atol=1e-12)

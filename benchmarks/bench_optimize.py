@@ -95,10 +95,6 @@ def run_group(problems: list, args: argparse.Namespace, single: int) -> dict:
     solver = solver_from_args(args)
     restarts, rank, schedule = args.restarts, args.infeasible_rank, args.schedule
 
-    def ours(p, k):  # noqa: ANN001, ANN202  (one problem alone)
-        best = jax.vmap(lambda q, kk: search(q, kk, restarts, WEIGHTS, solver, infeasible_rank=rank))(p, k)
-        return best.scores, best.status, best.goal_included
-
     def ours_batch(p, key):  # noqa: ANN001, ANN202  (the batch: search_batch, --schedule)
         best = search_batch(p, key, restarts, WEIGHTS, solver, infeasible_rank=rank, chunk_size=count, progress=False,
                             schedule=schedule)
@@ -131,14 +127,20 @@ def run_group(problems: list, args: argparse.Namespace, single: int) -> dict:
         result[name] = summary
     if not single:
         return result
-    # Problems alone, after compilation (ours: all restarts of one search): the first
-    # `single` of the group, each the median of 3 calls. One compilation per group.
-    compiled, _ = _compiled(ours, jax.tree.map(lambda x: x[:1], batch), keys[:1])
+    # Problems alone, after compilation (ours: all restarts of one search, not under
+    # vmap): the first `single` of the group, each the median of 3 calls. One
+    # compilation per group.
+    def ours_alone(p, k):  # noqa: ANN001, ANN202
+        best = search(p, k, restarts, WEIGHTS, solver, infeasible_rank=rank)
+        return best.scores, best.status, best.goal_included
+
+    first = jax.tree.map(lambda x: x[0], batch)
+    compiled, _ = _compiled(ours_alone, first, keys[0])
     times = []
     for index in range(min(single, count)):
-        one = jax.tree.map(lambda x: x[index : index + 1], batch)
-        _timed(compiled, one, keys[index : index + 1])
-        times.append(float(np.median([_timed(compiled, one, keys[index : index + 1])[1] for _ in range(3)])))
+        one = jax.tree.map(lambda x: x[index], batch)
+        _timed(compiled, one, keys[index])
+        times.append(float(np.median([_timed(compiled, one, keys[index])[1] for _ in range(3)])))
     result["ours"]["single_s"] = np.asarray(times)
     return result
 

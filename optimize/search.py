@@ -24,6 +24,11 @@ When no restart reaches every score positive, the search still returns an action
 With ``from_ochs`` the OCHS start itself is a candidate too (before any step), so
 the search never returns less than OCHS by its own ranking: a solve that leaves a
 start in the feasibility phase may lower ``S_crash`` on the way.
+
+With ``rescore`` (default) one more candidate where no solve has every score
+positive: of the solves whose velocity scores (``S_crash``, ``S_slide``) are
+positive, the one nearest to working forces, with the margin LP's force command for
+its velocity command (:func:`_rescore_priority`, :func:`_rescored`).
 """
 
 from __future__ import annotations
@@ -169,10 +174,18 @@ def _rescored(problem: ActionProblem, solution: Solution, weights: Weights, want
 
 
 def _rescore_one(problem: ActionProblem, solutions: Solution, weights: Weights) -> Solution:
-    """:func:`_rescored` of the solve of highest :func:`_rescore_priority` (axis 0 of length 1)."""
+    """:func:`_rescored` of the solve of highest :func:`_rescore_priority` (axis 0 of length 1).
+
+    A ``lax.cond``: one problem's search pays the LP only where a solve is chosen
+    (under ``vmap`` the cond becomes a select and every problem pays it; the lanes
+    schedule chooses on the host instead, :func:`_rescored_lanes`).
+    """
     priority = _rescore_priority(problem, solutions)
     chosen = jnp.argmax(priority)
-    return jax.tree.map(lambda x: x[None], _rescored(problem, _take(solutions, chosen), weights, priority[chosen] > -jnp.inf))
+    solution = _take(solutions, chosen)
+    wanted = priority[chosen] > -jnp.inf
+    again = jax.lax.cond(wanted, lambda: _rescored(problem, solution, weights, wanted), lambda: solution)
+    return jax.tree.map(lambda x: x[None], again)
 
 
 INFEASIBLE_RANKS = ("weighted", "fewest_negative")
@@ -216,11 +229,13 @@ def search(
     solver: Solver | None = None,
     from_ochs: bool = True,
     infeasible_rank: str = "weighted",
+    rescore: bool = True,
 ) -> Solution:
     """Best of ``restarts`` solves of one problem (jittable, vmappable; ``restarts`` static).
 
     ``infeasible_rank`` (static) orders the candidates when none has every score
     positive: ``"weighted"`` or ``"fewest_negative"`` (module docstring).
+    ``rescore`` (static): add the candidate of :func:`_rescore_one` (module docstring).
 
     Examples:
       >>> import jax, jax.numpy as jnp, jaxscore
@@ -236,7 +251,7 @@ def search(
     solver = default_solver() if solver is None else solver
     starts = initial_params(problem, key, restarts, from_ochs)
     solutions = jax.vmap(lambda p: solve(problem, p, weights, solver))(starts)
-    return best_of(problem, starts, solutions, weights, from_ochs, infeasible_rank)
+    return best_of(problem, starts, solutions, weights, from_ochs, infeasible_rank, rescore=rescore)
 
 
 def best_of(
@@ -247,11 +262,12 @@ def best_of(
     from_ochs: bool,
     infeasible_rank: str,
     rescored: Solution | None = None,
+    rescore: bool = True,
 ) -> Solution:
     """The best of the solves of ``starts``, of one re-scored with the margin LP's
     force command (``rescored``, stacked on axis 0; default :func:`_rescore_one`) and,
-    with ``from_ochs``, of the OCHS start itself."""
-    extra = [_rescore_one(problem, solutions, weights) if rescored is None else rescored]
+    with ``from_ochs``, of the OCHS start itself. ``rescore=False``: no re-scored one."""
+    extra = [_rescore_one(problem, solutions, weights) if rescored is None else rescored] if rescore else []
     if from_ochs and problem.n_av > 0:
         first = jax.tree.map(lambda x: x[0], starts)
         zero = jnp.zeros((), jnp.int32)
@@ -261,17 +277,24 @@ def best_of(
     return jax.tree.map(lambda x: x[best], solutions)
 
 
-@functools.partial(jax.jit, static_argnames=("restarts", "solver", "from_ochs", "infeasible_rank"))
+@functools.partial(jax.jit, static_argnames=("restarts", "solver", "from_ochs", "infeasible_rank", "rescore"))
 def _search_chunk(
-    problems: ActionProblem, keys: Array, weights: Weights, restarts: int, solver: Solver, from_ochs: bool, infeasible_rank: str
+    problems: ActionProblem,
+    keys: Array,
+    weights: Weights,
+    restarts: int,
+    solver: Solver,
+    from_ochs: bool,
+    infeasible_rank: str,
+    rescore: bool,
 ) -> Solution:
-    return jax.vmap(lambda p, k: search(p, k, restarts, weights, solver, from_ochs, infeasible_rank))(problems, keys)
+    return jax.vmap(lambda p, k: search(p, k, restarts, weights, solver, from_ochs, infeasible_rank, rescore))(problems, keys)
 
 
 @functools.lru_cache(maxsize=None)
-def _search_one(restarts: int, weights: Weights, solver: Solver, from_ochs: bool, infeasible_rank: str) -> Any:
+def _search_one(restarts: int, weights: Weights, solver: Solver, from_ochs: bool, infeasible_rank: str, rescore: bool) -> Any:
     # One callable per configuration: sharded_map caches its compiled program per callable.
-    return lambda problem, key: search(problem, key, restarts, weights, solver, from_ochs, infeasible_rank)
+    return lambda problem, key: search(problem, key, restarts, weights, solver, from_ochs, infeasible_rank, rescore)
 
 
 @functools.partial(jax.jit, static_argnames=("restarts", "from_ochs"))
@@ -335,7 +358,7 @@ def _best_of_lanes(
     problems: ActionProblem,
     starts: ActionParams,
     solutions: Solution,
-    rescored: Solution,
+    rescored: Solution | None,
     weights: Weights,
     from_ochs: bool,
     infeasible_rank: str,
@@ -344,7 +367,7 @@ def _best_of_lanes(
     per_problem = jax.tree.map(lambda x: x.reshape((count, restarts) + x.shape[1:]), solutions)
 
     def one(problem: ActionProblem, problem_starts: ActionParams, solves: Solution, again: Solution) -> Solution:
-        return best_of(problem, problem_starts, solves, weights, from_ochs, infeasible_rank, rescored=again)
+        return best_of(problem, problem_starts, solves, weights, from_ochs, infeasible_rank, again, rescore=again is not None)
 
     return jax.vmap(one)(problems, starts, per_problem, rescored)
 
@@ -364,6 +387,7 @@ def search_batch(
     progress: bool | None = None,
     mesh: Any = None,
     schedule: str = "lanes",
+    rescore: bool = True,
 ) -> Solution:
     """:func:`search` over a batch of problems (leaves stacked on axis 0).
 
@@ -381,6 +405,9 @@ def search_batch(
       ``"batch"`` axis, e.g. ``jaxscore._batch.default_mesh()``) each chunk is
       sharded over its devices with :func:`jaxscore.sharded_map`. ``mesh`` implies
       this schedule.
+
+    ``rescore=False`` leaves out the re-scored candidate (module docstring): its LPs
+    cost 10-20 % of a planar batch (docs/optimize.md).
 
     ``progress`` shows a tqdm bar on stderr (default: when more than ``chunk_size``
     problems).
@@ -404,7 +431,7 @@ def search_batch(
         lane_problem = jnp.repeat(jnp.arange(count, dtype=jnp.int32), restarts)
         states = solve_lanes(problems, lane_problem, lanes, weights, solver, width=size * restarts, progress=progress)
         solutions = _lane_solutions(problems, jnp.asarray(lane_problem), states, weights)
-        rescored = _rescored_lanes(problems, restarts, solutions, weights)
+        rescored = _rescored_lanes(problems, restarts, solutions, weights) if rescore else None
         return _best_of_lanes(problems, starts, solutions, rescored, weights, from_ochs, infeasible_rank)
     chunks = range(0, count, size)
     if progress:
@@ -416,9 +443,9 @@ def search_batch(
         index = np.minimum(np.arange(start, start + size), count - 1)
         chunk = jax.tree.map(lambda x: x[index], problems)
         if mesh is None:
-            result = _search_chunk(chunk, keys[index], weights, restarts, solver, from_ochs, infeasible_rank)
+            result = _search_chunk(chunk, keys[index], weights, restarts, solver, from_ochs, infeasible_rank, rescore)
         else:
-            one = _search_one(restarts, weights, solver, from_ochs, infeasible_rank)
+            one = _search_one(restarts, weights, solver, from_ochs, infeasible_rank, rescore)
             result = sharded_map(one, chunk, keys[index], mesh=mesh)
         take = min(size, count - start)
         outputs.append(jax.tree.map(lambda x: x[:take], result))

@@ -390,6 +390,8 @@ def test_best_of_rescores_a_force_short_solve_with_the_margin_lp():
     assert float(jnp.min(jnp.where(exact.engage_mask, exact.engage - problem.min_normal_force, jnp.inf))) > 0
     assert float(jnp.min(jnp.where(exact.stick_mask, exact.stick, jnp.inf))) > 0
     assert float(jnp.max(jnp.abs(best.action.b_D))) <= problem.force_limit
+    plain = best_of(problem, starts, solutions, WEIGHTS, False, "weighted", rescore=False)
+    assert int(plain.status) == RESULTS.scores_negative
 
     # A solve with every score positive: nothing is re-scored, and it wins.
     mixed = _finished(problem, [0.3, 0.0, 0.1], [0.5, -1.0, -30.0])

@@ -407,7 +407,8 @@ def search_batch(
       this schedule.
 
     ``rescore=False`` leaves out the re-scored candidate (module docstring): its LPs
-    cost 10-20 % of a planar batch (docs/optimize.md).
+    cost 5-15 % of a planar batch and 1-11 % of a spatial one
+    (``benchmarks/bench_rescore.py``, docs/optimize.md).
 
     ``progress`` shows a tqdm bar on stderr (default: when more than ``chunk_size``
     problems).

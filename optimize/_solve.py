@@ -65,6 +65,12 @@ class RESULTS:
     """The goal is consistent, but no actuated velocity command can realize it."""
 
 
+def all_positive_status(status: Array) -> Array:
+    """Whether ``status`` says every score is positive and the goal realized
+    (``successful`` or ``max_steps_reached``)."""
+    return (status == RESULTS.successful) | (status == RESULTS.max_steps_reached)
+
+
 MESSAGES = {
     RESULTS.successful: "successful",
     RESULTS.max_steps_reached: "max_steps_reached: scores positive and goal realized, not converged",

@@ -51,7 +51,7 @@ from jaxscore import _linalg
 from jaxscore._types import Action, ContactSystem
 
 from ._frames import ActionParams, params_from_action
-from ._solve import RESULTS
+from ._solve import all_positive_status
 from .goal import ActionProblem, goal_velocity, make_problem, rank_tolerance
 from .trajectory import (
     TrajectorySolution,
@@ -142,8 +142,7 @@ def plan_gradient(
 def inner_ok(solution: TrajectorySolution) -> Bool[Array, ""]:
     """Every step feasible, solved (successful or out of steps) and goal-including."""
     status = solution.steps.status
-    solved = (status == RESULTS.successful) | (status == RESULTS.max_steps_reached)
-    return jnp.all(~solution.frozen) & jnp.all(solved) & jnp.all(solution.steps.goal_included) & jnp.isfinite(solution.objective)
+    return jnp.all(~solution.frozen) & jnp.all(all_positive_status(status)) & jnp.all(solution.steps.goal_included) & jnp.isfinite(solution.objective)
 
 
 class PlanSolution(NamedTuple):

@@ -49,7 +49,7 @@ from jaxscore._scores import crash_score
 from ._frames import ActionParams, _force_parameter, params_from_action, params_to_action, random_params
 from ._objective import Weights, crash_surrogate
 from ._lanes import _take, solve_lanes
-from ._solve import RESULTS, Solution, Solver, default_solver, finish, solution_of, solve
+from ._solve import RESULTS, Solution, Solver, all_positive_status, default_solver, finish, solution_of, solve
 from .baselines import ochs
 from ._velocity import slide_scores
 from .force import margin_force_command
@@ -150,16 +150,15 @@ def _rescore_priority(problem: ActionProblem, solutions: Solution) -> Array:
     slide = jnp.min(jnp.where(scores.slide_mask, scores.slide, jnp.inf), axis=-1)
     engage = jnp.min(jnp.where(scores.engage_mask, scores.engage - problem.min_normal_force, jnp.inf), axis=-1)
     stick = jnp.min(jnp.where(scores.stick_mask, scores.stick, jnp.inf), axis=-1)
-    solved = (solutions.status == RESULTS.successful) | (solutions.status == RESULTS.max_steps_reached)
-    wanted = (solutions.status == RESULTS.scores_negative) & (scores.crash > 0) & (slide > 0) & ~jnp.any(solved)
+    solved = jnp.any(all_positive_status(solutions.status))
+    wanted = (solutions.status == RESULTS.scores_negative) & (scores.crash > 0) & (slide > 0) & ~solved
     margin = jnp.minimum(engage, stick)
     return jnp.where(wanted & ~jnp.isnan(margin), margin, -jnp.inf)
 
 
-def _rescored(problem: ActionProblem, solution: Solution, weights: Weights, wanted: Array) -> Solution:
+def _rescored(problem: ActionProblem, solution: Solution, weights: Weights) -> Solution:
     """``solution`` with the force command of :func:`_with_margin_force` for its
-    velocity command where ``wanted``, else ``solution`` itself: one more candidate
-    for :func:`best_of`.
+    velocity command: one more candidate for :func:`best_of`.
 
     The feasibility phase moves frames and forces together within its step limit and
     can stop with an engaging or sticking score negative where the LP finds forces
@@ -169,8 +168,7 @@ def _rescored(problem: ActionProblem, solution: Solution, weights: Weights, want
     positive, since its solve did not converge there): it wins only by the ranking.
     """
     params = _with_margin_force(problem, solution.params)
-    again = finish(params, problem, weights, solution.steps, solution.converged)
-    return jax.tree.map(lambda new, old: jnp.where(wanted, new, old), again, solution)
+    return finish(params, problem, weights, solution.steps, solution.converged)
 
 
 def _rescore_one(problem: ActionProblem, solutions: Solution, weights: Weights) -> Solution:
@@ -183,8 +181,7 @@ def _rescore_one(problem: ActionProblem, solutions: Solution, weights: Weights) 
     priority = _rescore_priority(problem, solutions)
     chosen = jnp.argmax(priority)
     solution = _take(solutions, chosen)
-    wanted = priority[chosen] > -jnp.inf
-    again = jax.lax.cond(wanted, lambda: _rescored(problem, solution, weights, wanted), lambda: solution)
+    again = jax.lax.cond(priority[chosen] > -jnp.inf, lambda: _rescored(problem, solution, weights), lambda: solution)
     return jax.tree.map(lambda x: x[None], again)
 
 
@@ -207,7 +204,7 @@ def _weighted_exact(solution: Solution, weights: Weights) -> Array:
 
 
 def _merit(solution: Solution, problem: ActionProblem, weights: Weights, infeasible_rank: str) -> Array:
-    ok = (solution.status == RESULTS.successful) | (solution.status == RESULTS.max_steps_reached)
+    ok = all_positive_status(solution.status)
     surrogate = jax.vmap(lambda C: crash_surrogate(problem.system, C, jnp.asarray(weights.temperature), problem.natural_projector))(solution.action.C)
     exact_objective = solution.objective + weights.crash * (solution.scores.crash - surrogate)
     finite = jnp.where(jnp.isfinite(exact_objective), exact_objective, -1e9)
@@ -318,7 +315,7 @@ def _lane_priorities(problems: ActionProblem, solutions: Solution) -> Array:
 @jax.jit
 def _rescore_lanes(problems: ActionProblem, lane_problem: Array, solutions: Solution, weights: Weights) -> Solution:
     def one(index: Array, solution: Solution) -> Solution:
-        return _rescored(_take(problems, index), solution, weights, jnp.ones((), bool))
+        return _rescored(_take(problems, index), solution, weights)
 
     return jax.vmap(one)(lane_problem, solutions)
 
@@ -340,10 +337,10 @@ def _rescored_lanes(problems: ActionProblem, restarts: int, solutions: Solution,
     others' first lane kept as it is (the same candidate again)."""
     count = jax.tree.leaves(problems)[0].shape[0]
     priority = np.asarray(_lane_priorities(problems, solutions)).reshape(count, restarts)
-    chosen = np.argmax(priority, axis=1)  # the first of equals, as jnp.argmax
+    # The first of equals, as jnp.argmax: lane 0 where none is wanted (all -inf).
+    chosen = np.argmax(priority, axis=1)
     wanted = np.flatnonzero(priority[np.arange(count), chosen] > -np.inf)
-    lanes = np.arange(count) * restarts + np.where(np.isin(np.arange(count), wanted), chosen, 0)
-    candidates = _take(solutions, jnp.asarray(lanes))
+    candidates = _take(solutions, jnp.asarray(np.arange(count) * restarts + chosen))
     if wanted.size:
         size = _padded_size(wanted.size)
         rows = np.concatenate([wanted, np.full(size - wanted.size, wanted[0])])
@@ -431,7 +428,7 @@ def search_batch(
         lanes = jax.tree.map(lambda x: x.reshape((count * restarts,) + x.shape[2:]), starts)
         lane_problem = jnp.repeat(jnp.arange(count, dtype=jnp.int32), restarts)
         states = solve_lanes(problems, lane_problem, lanes, weights, solver, width=size * restarts, progress=progress)
-        solutions = _lane_solutions(problems, jnp.asarray(lane_problem), states, weights)
+        solutions = _lane_solutions(problems, lane_problem, states, weights)
         rescored = _rescored_lanes(problems, restarts, solutions, weights) if rescore else None
         return _best_of_lanes(problems, starts, solutions, rescored, weights, from_ochs, infeasible_rank)
     chunks = range(0, count, size)

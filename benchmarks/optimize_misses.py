@@ -12,13 +12,18 @@ independently of our optimizer, whether any action of the search space (the goal
   ``S_slide`` depend on the velocity command alone. The spread of ``S_slide`` over
   them tells whether the goal fixes it (a spread at rounding level: every command
   gives the same sliding score);
+* ascended velocity commands: ``--ascents`` more random frames, each moved by
+  ``--ascent-steps`` Adam steps up the velocity margin ``min(S_crash, S_slide)`` (the
+  core's exact scores, :func:`velocity_ascent`). Where the region with ``S_slide >
+  0`` is a small part of the chart, uniform samples rarely land in it and ascents
+  often climb into it;
 * force commands, for each of those velocity commands: scipy's ``linprog`` of
   ``max t`` subject to ``lambda_n - n_min >= t`` and ``stick >= t`` on the reference
   forces (``tests/reference.py``, written from the paper's equations), with the
   budget. Spatial cones are replaced by the circumscribed 64-facet pyramid, so ``t``
   is an upper bound there; planar cones are exact.
 
-A problem is explained when no sampled velocity command has ``S_crash``, ``S_slide``
+A problem is explained when no sampled or ascended velocity command has ``S_crash``, ``S_slide``
 and that force bound all positive: evidence, not proof (sampled, not searched),
 except where ``S_slide`` is the same non-positive value on every sampled command
 ("fixed": the goal's object motion fixes the sliding contact's velocity).
@@ -32,6 +37,7 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import functools
 import os
 import sys
 
@@ -41,6 +47,7 @@ jax.config.update("jax_enable_x64", True)
 
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
+import optax  # noqa: E402
 import scipy.optimize  # noqa: E402
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "tests"))
@@ -48,6 +55,7 @@ import reference  # noqa: E402  (tests/reference.py: the numpy reference of the 
 
 import jaxscore  # noqa: E402
 from bench_optimize import FORCE_LIMIT, MIN_NORMAL_FORCE, _draw_groups  # noqa: E402
+from jaxscore._scores import crash_score, slide_score  # noqa: E402
 from optimize._frames import params_to_action, random_params  # noqa: E402
 from optimize.baselines import hs, ochs  # noqa: E402
 from optimize.random_problems import to_problem  # noqa: E402
@@ -104,12 +112,45 @@ def _velocity_scores(system: jaxscore.ContactSystem, actions: jaxscore.Action) -
     return np.asarray(scores.crash), slide
 
 
-def explain(p, samples: int, seed: int) -> dict:  # noqa: ANN001
+def _velocity_margin(params, problem) -> jax.Array:  # noqa: ANN001
+    """``min(S_crash, min S_slide)`` of the action of ``params`` (the core's scores)."""
+    system = problem.system
+    action = params_to_action(params, problem)
+    slide = jnp.min(jnp.where(system.sliding & system.active, slide_score(system, action), jnp.inf))
+    return jnp.minimum(crash_score(system, action), slide)
+
+
+@functools.partial(jax.jit, static_argnames="steps")
+def velocity_ascent(problem, keys: jax.Array, steps: int) -> jaxscore.Action:  # noqa: ANN001
+    """One velocity command per key: a random frame moved ``steps`` Adam steps (rate
+    0.05) up :func:`_velocity_margin` (its subgradient; non-finite entries set to 0)."""
+    optimizer = optax.adam(0.05)
+
+    def one(key: jax.Array) -> jaxscore.Action:
+        start = random_params(problem, key)
+
+        def margin(skew: jax.Array) -> jax.Array:
+            return _velocity_margin(start._replace(skew=skew), problem)
+
+        def step(carry, _):  # noqa: ANN001, ANN202
+            skew, state = carry
+            grad = jax.grad(margin)(skew)
+            updates, state = optimizer.update(-jnp.where(jnp.isfinite(grad), grad, 0.0), state)
+            return (skew + updates, state), None
+
+        (skew, _), _ = jax.lax.scan(step, (start.skew, optimizer.init(start.skew)), None, length=steps)
+        return params_to_action(start._replace(skew=skew), problem)
+
+    return jax.vmap(one)(keys)
+
+
+def explain(p, samples: int, seed: int, ascents: int = 0, ascent_steps: int = 200) -> dict:  # noqa: ANN001
     problem = to_problem(p, FORCE_LIMIT, MIN_NORMAL_FORCE)
-    keys = jax.random.split(jax.random.key(seed), samples)
-    sampled = jax.vmap(lambda k: params_to_action(random_params(problem, k), problem))(keys)
+    keys = jax.random.split(jax.random.key(seed), samples + ascents)
+    sampled = jax.vmap(lambda k: params_to_action(random_params(problem, k), problem))(keys[:samples])
     baselines = [ochs(problem).action, hs(problem, jax.random.key(seed), starts=3).action]
-    actions = jax.tree.map(lambda xs, *b: jnp.concatenate([xs] + [x[None] for x in b]), sampled, *baselines)
+    parts = [sampled] + ([velocity_ascent(problem, keys[samples:], ascent_steps)] if ascents else [])
+    actions = jax.tree.map(lambda *xs: jnp.concatenate(xs), *parts, *[jax.tree.map(lambda x: x[None], b) for b in baselines])
     crash, slide = _velocity_scores(problem.system, actions)
     count = crash.shape[0]
     force = np.full(count, -np.inf)
@@ -118,7 +159,11 @@ def explain(p, samples: int, seed: int) -> dict:  # noqa: ANN001
         force[k] = force_bound(problem.system, jax.tree.map(lambda x: x[k], actions))
     best = np.minimum(np.minimum(crash, slide), force)
     finite_slide = slide[np.isfinite(slide)]
+    ascended = slice(samples, samples + ascents)
     return dict(
+        sampled_positive=int(np.sum((crash[:samples] > 0) & (slide[:samples] > 0))),
+        ascended_positive=int(np.sum((crash[ascended] > 0) & (slide[ascended] > 0))),
+        ascended_all_positive=int(np.sum(best[ascended] > 0)),
         max_slide=float(np.max(slide)),
         slide_spread=float(np.ptp(finite_slide)) if finite_slide.size else 0.0,
         max_force_bound=float(np.max(np.where(np.isfinite(force), force, -np.inf))) if candidates.size else float("-inf"),
@@ -133,6 +178,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--dims", type=int, default=2)
     parser.add_argument("--results", required=True, help="bench_optimize.py --out prefix (reads PREFIX_d{d}_per_problem.npz)")
     parser.add_argument("--samples", type=int, default=500)
+    parser.add_argument("--ascents", type=int, default=1000, help="random frames ascended on min(S_crash, S_slide)")
+    parser.add_argument("--ascent-steps", type=int, default=200)
     parser.add_argument("--seed", type=int, default=0, help="bench_optimize.py's --seed")
     parser.add_argument("--out", default=None)
     args = parser.parse_args(argv)
@@ -143,29 +190,33 @@ def main(argv: list[str] | None = None) -> int:
     guards = data["hs3_guards_met"] | data["ochs_guards_met"]
     misses = np.where(guards & ~data["ours_positive"])[0]
     lines = [f"d={d}: {int(guards.sum())} problems where a baseline meets its guards, ours not all positive on {misses.size}",
-             f"velocity commands per problem: {args.samples} random + OCHS + HS3; force bound: linprog (planar exact, spatial 64-facet upper bound)",
-             "problem | ours crash engage stick slide | max slide over commands (spread) | commands with crash, slide > 0 | max force bound | best min(crash, slide, force) | verdict"]
+             f"velocity commands per problem: {args.samples} random + OCHS + HS3 + {args.ascents} random ascended {args.ascent_steps} Adam steps"
+             " on min(S_crash, S_slide); force bound: linprog (planar exact, spatial 64-facet upper bound)",
+             "problem | ours crash engage stick slide | max slide over commands (spread) | commands with crash, slide > 0 (sampled, ascended)"
+             " | ascended with every score positive | max force bound | best min(crash, slide, force) | verdict"]
     rows = []
     for i in misses:
-        found = explain(problems[i], args.samples, args.seed)
+        found = explain(problems[i], args.samples, args.seed, args.ascents, args.ascent_steps)
         ours = [float(data[f"ours_{k}"][i]) for k in ("crash", "engage", "stick", "slide")]
         if found["best"] > 0:
-            verdict = "unexplained: a sampled action has every score positive"
+            verdict = "unexplained: a sampled or ascended action has every score positive"
         elif found["slide_spread"] < 1e-9 and found["max_slide"] <= 0:
             verdict = "fixed: S_slide <= 0 is the same on every sampled command (the goal fixes it)"
         else:
-            verdict = "sampled: no sampled action has every score positive"
+            verdict = "searched: no sampled or ascended action has every score positive"
         rows.append(dict(problem=int(i), ours=ours, **found, verdict=verdict))
         lines.append(
             f"{i:4d} | {ours[0]:.3f} {ours[1]:+.3g} {ours[2]:+.3g} {ours[3]:+.3g} | {found['max_slide']:+.4f} ({found['slide_spread']:.1e})"
-            f" | {found['crash_slide_positive']}/{found['count']} | {found['max_force_bound']:+.4g} | {found['best']:+.4g} | {verdict}"
+            f" | {found['crash_slide_positive']}/{found['count']} ({found['sampled_positive']}, {found['ascended_positive']})"
+            f" | {found['ascended_all_positive']}/{args.ascents} | {found['max_force_bound']:+.4g} | {found['best']:+.4g} | {verdict}"
         )
         print(lines[-1], flush=True)
     verdicts = [r["verdict"].split(":")[0] for r in rows]
     lines.append("verdicts: " + ", ".join(f"{v} {verdicts.count(v)}" for v in sorted(set(verdicts))))
     print(lines[-1])
     if args.out:
-        write_results(args.out, {"dims": d, "samples": args.samples, "misses": rows}, lines)
+        write_results(args.out, {"dims": d, "samples": args.samples, "ascents": args.ascents, "ascent_steps": args.ascent_steps,
+                                 "misses": rows}, lines)
     return 0
 
 

@@ -45,6 +45,9 @@ def add_parser(subparsers: Any) -> None:
     parser.add_argument("--method", choices=("lbfgs", "adam"), default="lbfgs",
                         help="optimizer: lbfgs (default: 100 steps, no line search) or adam (50 steps, learning rate 0.1)")
     parser.add_argument("--seed", type=int, default=0, help="random seed of the restarts")
+    parser.add_argument("--ascent-steps", type=int, default=0,
+                        help="move each random start this many steps up its velocity scores first (default 0: off; 100 finds"
+                             " more actions with every score positive, at 1.2-2x the time)")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     parser.set_defaults(func=run)
 
@@ -150,11 +153,14 @@ def run(args: argparse.Namespace) -> int:
 
     if args.restarts < 1:
         raise CliError(f"--restarts: expected >= 1, got {args.restarts}")
+    if args.ascent_steps < 0:
+        raise CliError(f"--ascent-steps: expected >= 0, got {args.ascent_steps}")
     weights = parse_weights(args.weights)
     problem, info = load_problem(args.file)
     solver = default_solver() if args.method == "lbfgs" else make_solver("adam", max_steps=50, learning_rate=0.1)
     batch = jax.tree.map(lambda x: jnp.asarray(x)[None], problem)
-    best = search_batch(batch, jax.random.key(args.seed), restarts=args.restarts, weights=weights, solver=solver, chunk_size=1, progress=False)
+    best = search_batch(batch, jax.random.key(args.seed), restarts=args.restarts, weights=weights, solver=solver, chunk_size=1, progress=False,
+                        ascent_steps=args.ascent_steps)
     best = jax.tree.map(lambda x: x[0], best)
     l = problem.system.n_contacts
     status = int(best.status)

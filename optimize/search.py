@@ -29,6 +29,10 @@ With ``rescore`` (default) one more candidate where no solve has every score
 positive: of the solves whose velocity scores (``S_crash``, ``S_slide``) are
 positive, the one nearest to working forces, with the margin LP's force command for
 its velocity command (:func:`_rescore_priority`, :func:`_rescored`).
+
+With ``ascent_steps > 0`` (opt-in) each random start whose velocity scores are not
+all positive first climbs them (:func:`_ascended_frame`): a search for the rare
+velocity commands with ``S_slide > 0`` that uniform starts seldom land on.
 """
 
 from __future__ import annotations
@@ -41,15 +45,16 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optax
 from jaxtyping import Array
 
 from jaxscore._batch import sharded_map
 from jaxscore._scores import crash_score
 
-from ._frames import ActionParams, _force_parameter, params_from_action, params_to_action, random_params
+from ._frames import ActionParams, _force_parameter, block_mask, cayley, params_from_action, params_to_action, random_params
 from ._objective import Weights, crash_surrogate
 from ._lanes import _take, solve_lanes
-from ._solve import RESULTS, Solution, Solver, all_positive_status, default_solver, finish, solution_of, solve
+from ._solve import RESULTS, Solution, Solver, _optax_promotion, all_positive_status, default_solver, finish, solution_of, solve
 from .baselines import ochs
 from ._velocity import slide_scores
 from .force import margin_force_command
@@ -73,18 +78,27 @@ def _inside_budget(b_D: Array, problem: ActionProblem) -> Array:
     return jnp.clip(b_D, -max_force, max_force)
 
 
-def initial_params(problem: ActionProblem, key: Array, restarts: int, from_ochs: bool = True) -> ActionParams:
+def initial_params(
+    problem: ActionProblem, key: Array, restarts: int, from_ochs: bool = True, ascent_steps: int = 0
+) -> ActionParams:
     """``restarts`` starts (leaves stacked on axis 0): OCHS first if ``from_ochs``.
 
     The OCHS start is OCHS's velocity command with the force command of
     :func:`_with_margin_force`: its engaging and sticking scores are positive
     wherever some force command within the budget makes them so for OCHS's velocity
     command (spatial: some command inside the friction pyramid). The others are
-    random frames with ``b_D = 0`` (:func:`_screened_frame`).
+    random frames with ``b_D = 0`` (:func:`_screened_frame`), each moved
+    ``ascent_steps`` (static) steps up its velocity scores where that is not 0
+    (:func:`_ascended_frame`).
     """
     keys = jax.random.split(key, restarts)
     starts = jax.vmap(lambda k: _screened_frame(problem, k, SCREEN))(keys)
-    if from_ochs and problem.n_av > 0:
+    ochs_first = from_ochs and problem.n_av > 0
+    if ascent_steps > 0 and restarts > ochs_first:  # not the OCHS start: it is replaced below
+        rest = jax.tree.map(lambda x: x[int(ochs_first):], starts)
+        rest = jax.vmap(lambda start: _ascended_where_needed(problem, start, ascent_steps))(rest)
+        starts = jax.tree.map(lambda x, r: x.at[int(ochs_first):].set(r), starts, rest)
+    if ochs_first:
         baseline = ochs(problem).action
         baseline = dataclasses.replace(baseline, b_D=_inside_budget(baseline.b_D, problem))
         first = params_from_action(problem, baseline, keys[0])
@@ -109,18 +123,66 @@ def _screened_frame(problem: ActionProblem, key: Array, screen: int) -> ActionPa
     """
     if screen <= 1:
         return random_params(problem, key)
-    system = problem.system
     candidates = jax.vmap(lambda k: random_params(problem, k))(jax.random.split(key, screen))
-
-    def velocity_margin(params: ActionParams) -> Array:
-        action = params_to_action(params, problem)
-        sliding = system.sliding & system.active
-        slide = jnp.min(jnp.where(sliding, slide_scores(system, action, problem.natural_pinv, problem.natural_projector), jnp.inf))
-        margin = jnp.minimum(crash_score(system, action), slide)
-        return jnp.where(jnp.isnan(margin), -jnp.inf, margin)
-
-    best = jnp.argmax(jax.vmap(velocity_margin)(candidates))
+    margins = jax.vmap(lambda p: velocity_margin(problem, p))(candidates)
+    best = jnp.argmax(jnp.where(jnp.isnan(margins), -jnp.inf, margins))
     return jax.tree.map(lambda x: x[best], candidates)
+
+
+def velocity_margin(problem: ActionProblem, params: ActionParams) -> Array:
+    """``min(S_crash, min S_slide)`` of the action of ``params``: its velocity scores,
+    which no force command changes (``S_crash`` alone without sliding contacts)."""
+    system = problem.system
+    action = params_to_action(params, problem)
+    sliding = system.sliding & system.active
+    slide = jnp.min(jnp.where(sliding, slide_scores(system, action, problem.natural_pinv, problem.natural_projector), jnp.inf))
+    return jnp.minimum(crash_score(system, action), slide)
+
+
+# Adam's rate for the velocity ascent (radians of the Cayley chart per step, about).
+_ASCENT_RATE = 0.05
+
+
+def _ascended_frame(problem: ActionProblem, start: ActionParams, steps: int) -> ActionParams:
+    """``start`` moved ``steps`` Adam steps up :func:`velocity_margin` (its subgradient),
+    the chart re-centred there (``base <- base cay(A)``, ``skew = 0``), with the margin
+    LP's force command where the velocity scores end positive (:func:`_with_margin_force`).
+
+    On planar benchmark problems where the region of ``S_slide > 0`` is a small part of
+    the chart (2 of 502 uniform samples), 200 such steps reached it from a third of
+    random frames (docs/optimize.md, "Velocity ascent"); the feasibility phase, which
+    moves forces and velocity together, mostly does not.
+    """
+    optimizer = optax.adam(_ASCENT_RATE)
+
+    def margin(skew: Array) -> Array:
+        return velocity_margin(problem, start._replace(skew=skew))
+
+    def step(carry: tuple[Array, Any], _: None) -> tuple[tuple[Array, Any], None]:
+        skew, state = carry
+        grad = jax.grad(margin)(skew)
+        with _optax_promotion():
+            updates, state = optimizer.update(-jnp.where(jnp.isfinite(grad), grad, 0.0), state)
+        return (skew + updates, state), None
+
+    with _optax_promotion():
+        state = optimizer.init(start.skew)
+    (skew, _), _ = jax.lax.scan(step, (start.skew, state), None, length=steps)
+    skew = jnp.where(jnp.all(jnp.isfinite(skew)), skew, start.skew)
+    rotation = cayley(jnp.where(block_mask(problem), skew - skew.T, 0.0))
+    centred = start._replace(base=start.base @ rotation, skew=jnp.zeros_like(skew))
+    return _with_margin_force(problem, centred)
+
+
+def _needs_ascent(problem: ActionProblem, start: ActionParams) -> Array:
+    """Whether a start's velocity scores are not all positive (the ascent's criterion)."""
+    return ~(velocity_margin(problem, start) > 0)
+
+
+def _ascended_where_needed(problem: ActionProblem, start: ActionParams, steps: int) -> ActionParams:
+    """:func:`_ascended_frame` of ``start`` where :func:`_needs_ascent`, else ``start``."""
+    ascended = _ascended_frame(problem, start, steps)
+    return jax.tree.map(lambda a, b: jnp.where(_needs_ascent(problem, start), a, b), ascended, start)
 
 
 def _with_margin_force(problem: ActionProblem, params: ActionParams) -> ActionParams:
@@ -227,12 +289,16 @@ def search(
     from_ochs: bool = True,
     infeasible_rank: str = "weighted",
     rescore: bool = True,
+    ascent_steps: int = 0,
 ) -> Solution:
     """Best of ``restarts`` solves of one problem (jittable, vmappable; ``restarts`` static).
 
     ``infeasible_rank`` (static) orders the candidates when none has every score
     positive: ``"weighted"`` or ``"fewest_negative"`` (module docstring).
     ``rescore`` (static): add the candidate of :func:`_rescore_one` (module docstring).
+    ``ascent_steps`` (static, default 0: off): move each random start this many steps
+    up its velocity scores before its solve (:func:`_ascended_frame`): more problems
+    end with every score positive, at a cost (docs/optimize.md, "Velocity ascent").
 
     Examples:
       >>> import jax, jax.numpy as jnp, jaxscore
@@ -246,7 +312,7 @@ def search(
     if infeasible_rank not in INFEASIBLE_RANKS:
         raise ValueError(f"infeasible_rank: expected one of {INFEASIBLE_RANKS}, got {infeasible_rank!r}")
     solver = default_solver() if solver is None else solver
-    starts = initial_params(problem, key, restarts, from_ochs)
+    starts = initial_params(problem, key, restarts, from_ochs, ascent_steps)
     solutions = jax.vmap(lambda p: solve(problem, p, weights, solver))(starts)
     return best_of(problem, starts, solutions, weights, from_ochs, infeasible_rank, rescore=rescore)
 
@@ -274,7 +340,7 @@ def best_of(
     return jax.tree.map(lambda x: x[best], solutions)
 
 
-@functools.partial(jax.jit, static_argnames=("restarts", "solver", "from_ochs", "infeasible_rank", "rescore"))
+@functools.partial(jax.jit, static_argnames=("restarts", "solver", "from_ochs", "infeasible_rank", "rescore", "ascent_steps"))
 def _search_chunk(
     problems: ActionProblem,
     keys: Array,
@@ -284,14 +350,20 @@ def _search_chunk(
     from_ochs: bool,
     infeasible_rank: str,
     rescore: bool,
+    ascent_steps: int = 0,
 ) -> Solution:
-    return jax.vmap(lambda p, k: search(p, k, restarts, weights, solver, from_ochs, infeasible_rank, rescore))(problems, keys)
+    def one(problem: ActionProblem, key: Array) -> Solution:
+        return search(problem, key, restarts, weights, solver, from_ochs, infeasible_rank, rescore, ascent_steps)
+
+    return jax.vmap(one)(problems, keys)
 
 
 @functools.lru_cache(maxsize=None)
-def _search_one(restarts: int, weights: Weights, solver: Solver, from_ochs: bool, infeasible_rank: str, rescore: bool) -> Any:
+def _search_one(
+    restarts: int, weights: Weights, solver: Solver, from_ochs: bool, infeasible_rank: str, rescore: bool, ascent_steps: int = 0
+) -> Any:
     # One callable per configuration: sharded_map caches its compiled program per callable.
-    return lambda problem, key: search(problem, key, restarts, weights, solver, from_ochs, infeasible_rank, rescore)
+    return lambda problem, key: search(problem, key, restarts, weights, solver, from_ochs, infeasible_rank, rescore, ascent_steps)
 
 
 @functools.partial(jax.jit, static_argnames=("restarts", "from_ochs"))
@@ -320,6 +392,36 @@ def _rescore_lanes(problems: ActionProblem, lane_problem: Array, solutions: Solu
     return jax.vmap(one)(lane_problem, solutions)
 
 
+@jax.jit
+def _lane_needs_ascent(problems: ActionProblem, starts: ActionParams) -> Array:
+    """:func:`_needs_ascent` of every start, ``(count, restarts)``."""
+    return jax.vmap(lambda p, ss: jax.vmap(lambda st: _needs_ascent(p, st))(ss))(problems, starts)
+
+
+@functools.partial(jax.jit, static_argnames="steps")
+def _ascend_lanes(problems: ActionProblem, lane_problem: Array, lanes: ActionParams, steps: int) -> ActionParams:
+    return jax.vmap(lambda index, start: _ascended_frame(_take(problems, index), start, steps))(lane_problem, lanes)
+
+
+def _ascended_lanes(problems: ActionProblem, starts: ActionParams, from_ochs: bool, steps: int) -> ActionParams:
+    """``initial_params``' ascent for a batch (starts ``(count, restarts)``), paying it
+    only for the random starts that need it: chosen on the host, ascended in one call
+    (padded to few sizes), written back."""
+    count, restarts = jax.tree.leaves(starts)[0].shape[:2]
+    needs = np.array(_lane_needs_ascent(problems, starts))
+    if from_ochs and problems.n_av > 0:
+        needs[:, 0] = False  # the OCHS start
+    wanted = np.flatnonzero(needs.reshape(-1))
+    if not wanted.size:
+        return starts
+    rows = _padded_rows(wanted)
+    flat = jax.tree.map(lambda x: x.reshape((count * restarts,) + x.shape[2:]), starts)
+    index = jnp.asarray(rows)
+    ascended = _ascend_lanes(problems, (index // restarts).astype(jnp.int32), _take(flat, index), steps)
+    flat = jax.tree.map(lambda x, a: x.at[index].set(a), flat, ascended)
+    return jax.tree.map(lambda x: x.reshape((count, restarts) + x.shape[1:]), flat)
+
+
 def _padded_size(count: int) -> int:
     """``count`` rounded up to ``2^k * (1, 1.25, 1.5 or 1.75)`` (at least 8): at most
     25 % padding and four compiled sizes per doubling."""
@@ -328,6 +430,11 @@ def _padded_size(count: int) -> int:
         octave = 1 << (size.bit_length() - 1)
         size += octave // 4
     return size
+
+
+def _padded_rows(wanted: np.ndarray) -> np.ndarray:
+    """``wanted`` (non-empty) padded to :func:`_padded_size` by repeating its first entry."""
+    return np.concatenate([wanted, np.full(_padded_size(wanted.size) - wanted.size, wanted[0])])
 
 
 def _rescored_lanes(problems: ActionProblem, restarts: int, solutions: Solution, weights: Weights) -> Solution:
@@ -342,9 +449,7 @@ def _rescored_lanes(problems: ActionProblem, restarts: int, solutions: Solution,
     wanted = np.flatnonzero(priority[np.arange(count), chosen] > -np.inf)
     candidates = _take(solutions, jnp.asarray(np.arange(count) * restarts + chosen))
     if wanted.size:
-        size = _padded_size(wanted.size)
-        rows = np.concatenate([wanted, np.full(size - wanted.size, wanted[0])])
-        index = jnp.asarray(rows)
+        index = jnp.asarray(_padded_rows(wanted))
         rescored = _rescore_lanes(problems, index.astype(jnp.int32), _take(candidates, index), weights)
         candidates = jax.tree.map(lambda x, r: x.at[index].set(r), candidates, rescored)
     return jax.tree.map(lambda x: x[:, None], candidates)
@@ -385,6 +490,7 @@ def search_batch(
     mesh: Any = None,
     schedule: str = "lanes",
     rescore: bool = True,
+    ascent_steps: int = 0,
 ) -> Solution:
     """:func:`search` over a batch of problems (leaves stacked on axis 0).
 
@@ -405,7 +511,9 @@ def search_batch(
 
     ``rescore=False`` leaves out the re-scored candidate (module docstring): its LPs
     cost 5-15 % of a planar batch and 1-11 % of a spatial one
-    (``benchmarks/bench_rescore.py``, docs/optimize.md).
+    (``benchmarks/bench_search_options.py``, docs/optimize.md).
+
+    ``ascent_steps``: as in :func:`search` (default 0: off).
 
     ``progress`` shows a tqdm bar on stderr (default: when more than ``chunk_size``
     problems).
@@ -425,6 +533,8 @@ def search_batch(
         progress = count > size
     if schedule == "lanes" and mesh is None:
         starts = _batch_starts(problems, keys, restarts, from_ochs)
+        if ascent_steps > 0:
+            starts = _ascended_lanes(problems, starts, from_ochs, ascent_steps)
         lanes = jax.tree.map(lambda x: x.reshape((count * restarts,) + x.shape[2:]), starts)
         lane_problem = jnp.repeat(jnp.arange(count, dtype=jnp.int32), restarts)
         states = solve_lanes(problems, lane_problem, lanes, weights, solver, width=size * restarts, progress=progress)
@@ -441,9 +551,9 @@ def search_batch(
         index = np.minimum(np.arange(start, start + size), count - 1)
         chunk = jax.tree.map(lambda x: x[index], problems)
         if mesh is None:
-            result = _search_chunk(chunk, keys[index], weights, restarts, solver, from_ochs, infeasible_rank, rescore)
+            result = _search_chunk(chunk, keys[index], weights, restarts, solver, from_ochs, infeasible_rank, rescore, ascent_steps)
         else:
-            one = _search_one(restarts, weights, solver, from_ochs, infeasible_rank, rescore)
+            one = _search_one(restarts, weights, solver, from_ochs, infeasible_rank, rescore, ascent_steps)
             result = sharded_map(one, chunk, keys[index], mesh=mesh)
         take = min(size, count - start)
         outputs.append(jax.tree.map(lambda x: x[:take], result))

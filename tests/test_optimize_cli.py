@@ -24,6 +24,24 @@ def test_json_output_on_example_file(capsys):
     assert all(v > 0 for v in out["scores"]["slide"][:2]) and out["scores"]["slide"][2] is None
 
 
+def test_ascent_steps_option_reaches_the_search(capsys, monkeypatch):
+    import importlib
+
+    search_module = importlib.import_module("optimize.search")  # the package exports a function of that name
+    seen = []
+    original = search_module._ascended_lanes
+
+    def spy(problems, starts, from_ochs, steps):
+        seen.append(steps)
+        return original(problems, starts, from_ochs, steps)
+
+    monkeypatch.setattr(search_module, "_ascended_lanes", spy)
+    assert main(["optimize", "--json", "--restarts", "4", "--weights", "crash=1", "--ascent-steps", "7"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert seen == [7]
+    assert out["status"] in ("successful", "max_steps_reached") and out["goal_included"]
+
+
 def test_table_output_bundled_block(capsys):
     assert main(["optimize", "--restarts", "4", "--weights", "crash=1"]) == 0
     out = capsys.readouterr().out
@@ -36,6 +54,7 @@ def test_table_output_bundled_block(capsys):
     [
         (["optimize", "--weights", "crush=1"], "--weights: expected name=value"),
         (["optimize", "--restarts", "0"], "--restarts: expected >= 1"),
+        (["optimize", "--ascent-steps", "-1"], "--ascent-steps: expected >= 0"),
         (["optimize", "/nonexistent.json"], "/nonexistent.json:"),
     ],
 )

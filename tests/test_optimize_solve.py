@@ -424,3 +424,69 @@ def test_lane_schedule_rescores_the_lanes_the_single_search_would():
     assert np.all(np.asarray(lanes.action.b_D[[0, 2], 0]) != np.asarray(solutions.action.b_D[[0, 2], 0]))
     np.testing.assert_allclose(np.asarray(lanes.action.b_D), np.asarray(in_graph.action.b_D), rtol=1e-9, atol=1e-9)
     np.testing.assert_allclose(np.asarray(lanes.action.C), np.asarray(in_graph.action.C), atol=1e-12)
+
+
+def test_velocity_ascent_moves_a_start_into_positive_velocity_scores():
+    """A start whose velocity scores are not all positive (the block's finger at 1.5
+    rad: S_slide < 0) climbs min(S_crash, S_slide) to near its maximum over the finger
+    angle (a dense grid), stays a chart point (skew 0, orthonormal frame), and gets
+    the margin LP's force command: every score positive. A start already positive is
+    left as it is."""
+    from optimize.search import _ascended_frame, _ascended_where_needed, velocity_margin
+
+    problem = block_problem()
+    margin = jax.jit(lambda p: velocity_margin(problem, p))
+    start = alpha_params(problem, 1.5, 0.0)
+    assert float(margin(start)) < 0
+    grid = np.linspace(-np.pi / 2, np.pi / 2, 2001)
+    best = max(float(margin(alpha_params(problem, a, 0.0))) for a in grid[::10])
+    ascended = jax.jit(lambda p: _ascended_frame(problem, p, 100))(start)
+    assert best - 0.01 < float(margin(ascended)) <= best + 1e-6, (float(margin(ascended)), best)
+    assert float(jnp.max(jnp.abs(ascended.skew))) == 0.0
+    np.testing.assert_allclose(np.asarray(ascended.base @ ascended.base.T), np.eye(2), atol=1e-12)
+    action = params_to_action(ascended, problem)
+    exact = jaxscore.scores(problem.system, action)
+    assert float(jnp.min(jnp.where(exact.engage_mask, exact.engage - problem.min_normal_force, jnp.inf))) > 0
+    assert float(jnp.min(jnp.where(exact.stick_mask, exact.stick, jnp.inf))) > 0
+    assert float(jnp.max(jnp.abs(action.b_D))) <= problem.force_limit
+
+    fine = alpha_params(problem, 0.5, 0.0)
+    kept = jax.jit(lambda p: _ascended_where_needed(problem, p, 100))(fine)
+    for leaf, original in zip(jax.tree.leaves(kept), jax.tree.leaves(fine)):
+        np.testing.assert_array_equal(np.asarray(leaf), np.asarray(original))
+
+
+def test_lane_schedule_ascends_the_starts_the_single_search_would():
+    """search_batch's lanes schedule ascends only the random starts that need it
+    (chosen on the host, the OCHS lane never), and gets the starts that
+    initial_params(..., ascent_steps) gives in the graph."""
+    from optimize.search import _ascended_lanes, _ascended_where_needed, initial_params, velocity_margin
+
+    steps = 30
+    problems = [block_problem(p_x=x) for x in (0.2, -0.2)]
+    stacked = jax.tree.map(lambda *x: jnp.stack(x), *problems)
+    alphas = [[0.0, 1.5, 0.4], [1.5, -0.3, -1.5]]  # lane 0 stands for the OCHS start: never ascended
+    per_problem = [jax.vmap(lambda a, p=p: alpha_params(p, a, 0.0))(jnp.asarray(row)) for p, row in zip(problems, alphas)]
+    starts = jax.tree.map(lambda *x: jnp.stack(x), *per_problem)
+    lanes = _ascended_lanes(stacked, starts, True, steps)
+    ascend = jax.jit(lambda p, s: _ascended_where_needed(p, s, steps))
+    for i, problem in enumerate(problems):
+        for j in range(3):
+            lane = jax.tree.map(lambda x: x[i, j], lanes)
+            start = jax.tree.map(lambda x: x[i, j], starts)
+            expected = start if j == 0 else ascend(problem, start)
+            for leaf, want in zip(jax.tree.leaves(lane), jax.tree.leaves(expected)):
+                np.testing.assert_allclose(np.asarray(leaf), np.asarray(want), atol=1e-9)
+            moved = j > 0 and abs(alphas[i][j]) == 1.5
+            assert float(jnp.max(jnp.abs(lane.base - start.base))) > 1e-3 if moved else bool(jnp.all(lane.base == start.base))
+            if moved:
+                assert float(velocity_margin(problem, lane)) > 0
+    # The in-graph path threads the same ascent through initial_params.
+    key = jax.random.key(5)
+    plain = initial_params(problems[0], key, 3, True)
+    climbed = initial_params(problems[0], key, 3, True, ascent_steps=steps)
+    for j in range(3):
+        start = jax.tree.map(lambda x: x[j], plain)
+        expected = start if j == 0 else ascend(problems[0], start)
+        for leaf, want in zip(jax.tree.leaves(jax.tree.map(lambda x: x[j], climbed)), jax.tree.leaves(expected)):
+            np.testing.assert_allclose(np.asarray(leaf), np.asarray(want), atol=1e-9)

@@ -1,0 +1,152 @@
+"""What an option of ``optimize.search`` costs and gains: two settings side by side.
+
+``search_batch`` (lanes schedule) and one ``search`` alone, with the option on and
+off, interleaved in one process on the same problems (``bench_optimize.py``'s draw,
+weights and solver), so the ratio holds on a machine whose speed drifts.
+``--compare``:
+
+* ``rescore``: the re-scored candidate, ``rescore=True`` against ``False``;
+* ``ascent``: the velocity ascent of the random starts, ``ascent_steps=--ascent-steps``
+  against 0.
+
+For each listed shape group: the batch time (median of ``--repeats``), the alone
+time of its first ``--single`` problems (median of 3 calls each, then the median
+over problems), how many problems end with every score positive either way and,
+with ``--guards`` (a ``bench_optimize.py --out`` prefix whose run drew the same
+problems), how many of those where HS3 or OCHS met its guards in that run.
+
+Usage::
+
+    .venv/bin/python benchmarks/bench_search_options.py --compare rescore --dims 2 --groups 0,2,4 --out benchmarks/results/rescore_cpu_d2
+    .venv/bin/python benchmarks/bench_search_options.py --compare ascent --dims 2 --groups all \
+        --guards benchmarks/results/optimize_cpu_d2 --out benchmarks/results/ascent_cpu_d2
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import numpy as np  # noqa: E402
+
+from bench_optimize import FORCE_LIMIT, MIN_NORMAL_FORCE, WEIGHTS, _draw_groups, _summary  # noqa: E402
+from optimize._solve import default_solver  # noqa: E402
+from optimize.random_problems import batch_problems  # noqa: E402
+from optimize.search import search, search_batch  # noqa: E402
+from _results import write_results  # noqa: E402
+
+
+def _seconds(fn) -> float:  # noqa: ANN001
+    start = time.perf_counter()
+    jax.block_until_ready(fn())
+    return time.perf_counter() - start
+
+
+def settings(args: argparse.Namespace) -> dict[bool, dict]:
+    """The option's keyword arguments, on (``True``) and off."""
+    if args.compare == "rescore":
+        return {True: dict(rescore=True), False: dict(rescore=False)}
+    return {True: dict(ascent_steps=args.ascent_steps), False: dict(ascent_steps=0)}
+
+
+def run_group(problems: list, args: argparse.Namespace, guards: np.ndarray | None = None) -> dict:
+    batch = batch_problems(problems, force_limit=FORCE_LIMIT, min_normal_force=MIN_NORMAL_FORCE)
+    count, restarts, solver = len(problems), args.restarts, default_solver()
+    keys = jax.random.split(jax.random.key(args.seed), count)
+    first = jax.tree.map(lambda x: x[0], batch)
+    result: dict = {"count": count}
+    batches, alone = {}, {}
+    for on, options in settings(args).items():
+        batches[on] = lambda options=options: search_batch(
+            batch, jax.random.key(args.seed), restarts, WEIGHTS, solver, chunk_size=count, progress=False, **options
+        )
+
+        def one(p, k, options=options):  # noqa: ANN001, ANN202
+            best = search(p, k, restarts, WEIGHTS, solver, **options)
+            return best.scores, best.status
+
+        alone[on] = jax.jit(one).lower(first, keys[0]).compile()
+        best = jax.block_until_ready(batches[on]())  # compiles the batch's parts
+        positive = np.asarray(_summary(best.scores)["positive"])
+        result[f"positive_{on}"] = int(positive.sum())
+        if guards is not None:
+            result[f"guards_positive_{on}"] = int((positive & guards).sum())
+    if guards is not None:
+        result["guards"] = int(guards.sum())
+    batch_s = {True: [], False: []}
+    for _ in range(args.repeats):
+        for on in (True, False):
+            batch_s[on].append(_seconds(batches[on]))
+    alone_s = {True: [], False: []}
+    for index in range(min(args.single, count)):
+        problem = jax.tree.map(lambda x: x[index], batch)
+        for on in (True, False):
+            call = lambda on=on: alone[on](problem, keys[index])  # noqa: E731
+            call()
+            alone_s[on].append(float(np.median([_seconds(call) for _ in range(3)])))
+    for on in (True, False):
+        result[f"batch_ms_per_problem_{on}"] = 1e3 * float(np.median(batch_s[on])) / count
+        result[f"alone_ms_median_{on}"] = 1e3 * float(np.median(alone_s[on]))
+    return result
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--compare", choices=("rescore", "ascent"), default="rescore")
+    parser.add_argument("--ascent-steps", type=int, default=100, help="--compare ascent: the steps when on")
+    parser.add_argument("--guards", default=None, help="bench_optimize.py --out prefix: count problems where a baseline met its guards")
+    parser.add_argument("--dims", type=int, default=2)
+    parser.add_argument("--count", type=int, default=1000, help="problems drawn (as bench_optimize.py)")
+    parser.add_argument("--groups", default="0,2,4", help="comma-separated shape group indices, or all")
+    parser.add_argument("--restarts", type=int, default=4)
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--single", type=int, default=5)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", default=None)
+    args = parser.parse_args(argv)
+    groups = _draw_groups(np.random.default_rng(args.seed), args.dims, args.count, [1, 2, 3])
+    # Each group's slice of the per-problem arrays (bench_optimize.py saves them in this order).
+    offsets = np.cumsum([0] + [len(problems) for _, problems in groups])
+    guards = None
+    if args.guards:
+        data = np.load(f"{args.guards}_d{args.dims}_per_problem.npz")
+        guards = np.asarray(data["hs3_guards_met"] | data["ochs_guards_met"])
+        assert guards.shape == (offsets[-1],), (guards.shape, offsets[-1])
+    option = {True: settings(args)[True], False: settings(args)[False]}
+    lines = [f"d={args.dims}, {args.restarts} restarts; on: {option[True]}, off: {option[False]}, interleaved in one process;"
+             f" load1 {os.getloadavg()[0]:.2f} at start",
+             "n_a n_av problems | all positive on / off | where a baseline meets its guards: positive on / off of count"
+             " | batch ms per problem on / off (ratio) | alone median ms on / off (ratio)"]
+    rows = []
+    indices = range(len(groups)) if args.groups == "all" else [int(i) for i in args.groups.split(",")]
+    for index in indices:
+        (n_a, n_av), problems = groups[index]
+        group_guards = None if guards is None else guards[offsets[index] : offsets[index + 1]]
+        row = dict(n_a=n_a, n_av=n_av, **run_group(problems, args, group_guards), load1_after=os.getloadavg()[0])
+        rows.append(row)
+        on, off = row["batch_ms_per_problem_True"], row["batch_ms_per_problem_False"]
+        a_on, a_off = row["alone_ms_median_True"], row["alone_ms_median_False"]
+        guarded = (f"{row['guards_positive_True']} / {row['guards_positive_False']} of {row['guards']}" if guards is not None else "-")
+        lines.append(f"{n_a:3d} {n_av:4d} {row['count']:8d} | {row['positive_True']} / {row['positive_False']} | {guarded}"
+                     f" | {on:.2f} / {off:.2f} ({on / off:.2f}x) | {a_on:.1f} / {a_off:.1f} ({a_on / a_off:.2f}x)")
+        print(lines[-1], flush=True)
+    if len(rows) > 1:
+        total = {k: sum(r[k] for r in rows) for k in rows[0] if k.startswith(("positive", "guards", "count"))}
+        weighted = {on: sum(r[f"batch_ms_per_problem_{on}"] * r["count"] for r in rows) / total["count"] for on in (True, False)}
+        guarded = (f"{total['guards_positive_True']} / {total['guards_positive_False']} of {total['guards']}" if guards is not None else "-")
+        lines.append(f"all  {total['count']:13d} | {total['positive_True']} / {total['positive_False']} | {guarded}"
+                     f" | {weighted[True]:.2f} / {weighted[False]:.2f} ({weighted[True] / weighted[False]:.2f}x) | -")
+        print(lines[-1], flush=True)
+    if args.out:
+        write_results(args.out, {"dims": args.dims, "args": vars(args), "groups": rows}, lines)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

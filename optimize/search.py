@@ -87,9 +87,9 @@ def initial_params(
     :func:`_with_margin_force`: its engaging and sticking scores are positive
     wherever some force command within the budget makes them so for OCHS's velocity
     command (spatial: some command inside the friction pyramid). The others are
-    random frames with ``b_D = 0`` (:func:`_screened_frame`), each moved
-    ``ascent_steps`` (static) steps up its velocity scores where that is not 0
-    (:func:`_ascended_frame`).
+    random frames with ``b_D = 0`` (:func:`_screened_frame`). With ``ascent_steps``
+    (static) > 0, each random start whose velocity scores are not all positive is
+    moved that many steps up them (:func:`_ascended_where_needed`).
     """
     keys = jax.random.split(key, restarts)
     starts = jax.vmap(lambda k: _screened_frame(problem, k, SCREEN))(keys)
@@ -174,6 +174,11 @@ def _ascended_frame(problem: ActionProblem, start: ActionParams, steps: int) -> 
     return _with_margin_force(problem, centred)
 
 
+def _check_ascent_steps(ascent_steps: int) -> None:
+    if isinstance(ascent_steps, bool) or not isinstance(ascent_steps, (int, np.integer)) or ascent_steps < 0:
+        raise ValueError(f"ascent_steps: expected an integer >= 0, got {ascent_steps!r}")
+
+
 def _needs_ascent(problem: ActionProblem, start: ActionParams) -> Array:
     """Whether a start's velocity scores are not all positive (the ascent's criterion)."""
     return ~(velocity_margin(problem, start) > 0)
@@ -182,7 +187,8 @@ def _needs_ascent(problem: ActionProblem, start: ActionParams) -> Array:
 def _ascended_where_needed(problem: ActionProblem, start: ActionParams, steps: int) -> ActionParams:
     """:func:`_ascended_frame` of ``start`` where :func:`_needs_ascent`, else ``start``."""
     ascended = _ascended_frame(problem, start, steps)
-    return jax.tree.map(lambda a, b: jnp.where(_needs_ascent(problem, start), a, b), ascended, start)
+    needed = _needs_ascent(problem, start)
+    return jax.tree.map(lambda a, b: jnp.where(needed, a, b), ascended, start)
 
 
 def _with_margin_force(problem: ActionProblem, params: ActionParams) -> ActionParams:
@@ -311,6 +317,7 @@ def search(
     """
     if infeasible_rank not in INFEASIBLE_RANKS:
         raise ValueError(f"infeasible_rank: expected one of {INFEASIBLE_RANKS}, got {infeasible_rank!r}")
+    _check_ascent_steps(ascent_steps)
     solver = default_solver() if solver is None else solver
     starts = initial_params(problem, key, restarts, from_ochs, ascent_steps)
     solutions = jax.vmap(lambda p: solve(problem, p, weights, solver))(starts)
@@ -525,6 +532,7 @@ def search_batch(
         raise ValueError(f"schedule: expected one of {SCHEDULES}, got {schedule!r}")
     if infeasible_rank not in INFEASIBLE_RANKS:
         raise ValueError(f"infeasible_rank: expected one of {INFEASIBLE_RANKS}, got {infeasible_rank!r}")
+    _check_ascent_steps(ascent_steps)
     solver = default_solver() if solver is None else solver
     count = int(jax.tree.leaves(problems)[0].shape[0])
     keys = jax.random.split(key, count)

@@ -228,7 +228,10 @@ def test_search_without_a_feasible_action_ranks_by_the_weights_and_never_loses_t
     with pytest.raises(ValueError, match="infeasible_rank"):
         search(hopeless, jax.random.key(0), restarts=1, infeasible_rank="best")
     stacked = jax.tree.map(lambda x: x[None], hopeless)
-    for field, kwargs in (("schedule", {"schedule": "fifo"}), ("infeasible_rank", {"infeasible_rank": "best"})):
+    with pytest.raises(ValueError, match="ascent_steps: expected an integer >= 0"):
+        search(hopeless, jax.random.key(0), restarts=1, ascent_steps=-1)
+    bad = (("schedule", {"schedule": "fifo"}), ("infeasible_rank", {"infeasible_rank": "best"}), ("ascent_steps", {"ascent_steps": 2.5}))
+    for field, kwargs in bad:
         with pytest.raises(ValueError, match=field) as error:
             search_batch(stacked, jax.random.key(0), restarts=1, **kwargs)
         assert "\n" not in str(error.value)

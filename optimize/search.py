@@ -54,7 +54,7 @@ from jaxscore._scores import crash_score
 from ._frames import ActionParams, _force_parameter, block_mask, cayley, params_from_action, params_to_action, random_params
 from ._objective import Weights, crash_surrogate
 from ._lanes import _take, solve_lanes
-from ._solve import RESULTS, Solution, Solver, _optax_promotion, all_positive_status, default_solver, finish, solution_of, solve
+from ._solve import RESULTS, Solution, Solver, _finite, _optax_promotion, all_positive_status, default_solver, finish, solution_of, solve
 from .baselines import ochs
 from ._velocity import slide_scores
 from .force import margin_force_command
@@ -124,12 +124,12 @@ def _screened_frame(problem: ActionProblem, key: Array, screen: int) -> ActionPa
     if screen <= 1:
         return random_params(problem, key)
     candidates = jax.vmap(lambda k: random_params(problem, k))(jax.random.split(key, screen))
-    margins = jax.vmap(lambda p: velocity_margin(problem, p))(candidates)
+    margins = jax.vmap(lambda p: _velocity_margin(problem, p))(candidates)
     best = jnp.argmax(jnp.where(jnp.isnan(margins), -jnp.inf, margins))
     return jax.tree.map(lambda x: x[best], candidates)
 
 
-def velocity_margin(problem: ActionProblem, params: ActionParams) -> Array:
+def _velocity_margin(problem: ActionProblem, params: ActionParams) -> Array:
     """``min(S_crash, min S_slide)`` of the action of ``params``: its velocity scores,
     which no force command changes (``S_crash`` alone without sliding contacts)."""
     system = problem.system
@@ -144,7 +144,7 @@ _ASCENT_RATE = 0.05
 
 
 def _ascended_frame(problem: ActionProblem, start: ActionParams, steps: int) -> ActionParams:
-    """``start`` moved ``steps`` Adam steps up :func:`velocity_margin` (its subgradient),
+    """``start`` moved ``steps`` Adam steps up :func:`_velocity_margin` (its subgradient),
     the chart re-centred there (``base <- base cay(A)``, ``skew = 0``), with the margin
     LP's force command where the velocity scores end positive (:func:`_with_margin_force`).
 
@@ -156,13 +156,13 @@ def _ascended_frame(problem: ActionProblem, start: ActionParams, steps: int) -> 
     optimizer = optax.adam(_ASCENT_RATE)
 
     def margin(skew: Array) -> Array:
-        return velocity_margin(problem, start._replace(skew=skew))
+        return _velocity_margin(problem, start._replace(skew=skew))
 
     def step(carry: tuple[Array, Any], _: None) -> tuple[tuple[Array, Any], None]:
         skew, state = carry
         grad = jax.grad(margin)(skew)
         with _optax_promotion():
-            updates, state = optimizer.update(-jnp.where(jnp.isfinite(grad), grad, 0.0), state)
+            updates, state = optimizer.update(-_finite(grad), state)
         return (skew + updates, state), None
 
     with _optax_promotion():
@@ -181,7 +181,7 @@ def _check_ascent_steps(ascent_steps: int) -> None:
 
 def _needs_ascent(problem: ActionProblem, start: ActionParams) -> Array:
     """Whether a start's velocity scores are not all positive (the ascent's criterion)."""
-    return ~(velocity_margin(problem, start) > 0)
+    return ~(_velocity_margin(problem, start) > 0)
 
 
 def _ascended_where_needed(problem: ActionProblem, start: ActionParams, steps: int) -> ActionParams:

@@ -435,14 +435,14 @@ def test_velocity_ascent_moves_a_start_into_positive_velocity_scores():
     angle (a dense grid), stays a chart point (skew 0, orthonormal frame), and gets
     the margin LP's force command: every score positive. A start already positive is
     left as it is."""
-    from optimize.search import _ascended_frame, _ascended_where_needed, velocity_margin
+    from optimize.search import _ascended_frame, _ascended_where_needed, _velocity_margin
 
     problem = block_problem()
-    margin = jax.jit(lambda p: velocity_margin(problem, p))
+    margin = jax.jit(lambda p: _velocity_margin(problem, p))
     start = alpha_params(problem, 1.5, 0.0)
     assert float(margin(start)) < 0
-    grid = np.linspace(-np.pi / 2, np.pi / 2, 2001)
-    best = max(float(margin(alpha_params(problem, a, 0.0))) for a in grid[::10])
+    grid = np.linspace(-np.pi / 2, np.pi / 2, 201)
+    best = max(float(margin(alpha_params(problem, a, 0.0))) for a in grid)
     ascended = jax.jit(lambda p: _ascended_frame(problem, p, 100))(start)
     assert best - 0.01 < float(margin(ascended)) <= best + 1e-6, (float(margin(ascended)), best)
     assert float(jnp.max(jnp.abs(ascended.skew))) == 0.0
@@ -463,7 +463,7 @@ def test_lane_schedule_ascends_the_starts_the_single_search_would():
     """search_batch's lanes schedule ascends only the random starts that need it
     (chosen on the host, the OCHS lane never), and gets the starts that
     initial_params(..., ascent_steps) gives in the graph."""
-    from optimize.search import _ascended_lanes, _ascended_where_needed, initial_params, velocity_margin
+    from optimize.search import _ascended_lanes, _ascended_where_needed, initial_params, _velocity_margin
 
     steps = 30
     problems = [block_problem(p_x=x) for x in (0.2, -0.2)]
@@ -483,7 +483,7 @@ def test_lane_schedule_ascends_the_starts_the_single_search_would():
             moved = j > 0 and abs(alphas[i][j]) == 1.5
             assert float(jnp.max(jnp.abs(lane.base - start.base))) > 1e-3 if moved else bool(jnp.all(lane.base == start.base))
             if moved:
-                assert float(velocity_margin(problem, lane)) > 0
+                assert float(_velocity_margin(problem, lane)) > 0
     # The in-graph path threads the same ascent through initial_params.
     key = jax.random.key(5)
     plain = initial_params(problems[0], key, 3, True)
@@ -493,3 +493,35 @@ def test_lane_schedule_ascends_the_starts_the_single_search_would():
         expected = start if j == 0 else ascend(problems[0], start)
         for leaf, want in zip(jax.tree.leaves(jax.tree.map(lambda x: x[j], climbed)), jax.tree.leaves(expected)):
             np.testing.assert_allclose(np.asarray(leaf), np.asarray(want), atol=1e-9)
+
+
+def test_velocity_margin_matches_the_core_scores_under_vmap_and_its_gradient_matches_finite_differences():
+    """The ascent's objective is min(S_crash, min S_slide) of the core's exact scores
+    (float64), vmaps like one call, and its gradient in the chart (the one the ascent
+    follows) agrees across jacfwd, jacrev and central differences where the min is
+    smooth (the block's finger at 1.5 rad, S_slide binding)."""
+    from optimize.search import _velocity_margin
+
+    problem = block_problem()
+    starts = jax.vmap(lambda a: alpha_params(problem, a, 0.0))(jnp.asarray([-1.5, -0.4, 0.0, 0.9, 1.5]))
+    batched = jax.jit(jax.vmap(lambda p: _velocity_margin(problem, p)))(starts)
+    for i in range(5):
+        start = jax.tree.map(lambda x: x[i], starts)
+        exact = jaxscore.scores(problem.system, params_to_action(start, problem))
+        slide = jnp.min(jnp.where(exact.slide_mask, exact.slide, jnp.inf))
+        np.testing.assert_allclose(float(batched[i]), float(jnp.minimum(exact.crash, slide)), rtol=1e-10, atol=1e-12)
+    start = jax.tree.map(lambda x: x[4], starts)
+
+    def margin(skew):
+        return _velocity_margin(problem, start._replace(skew=skew))
+
+    forward = jax.jacfwd(margin)(start.skew)
+    reverse = jax.jacrev(margin)(start.skew)
+    step = 1e-6
+    central = np.zeros((2, 2))
+    for index in np.ndindex(2, 2):
+        bump = jnp.zeros((2, 2)).at[index].set(step)
+        central[index] = (float(margin(start.skew + bump)) - float(margin(start.skew - bump))) / (2 * step)
+    assert np.max(np.abs(central)) > 1e-3  # the margin moves with the frame
+    np.testing.assert_allclose(np.asarray(forward), np.asarray(reverse), atol=1e-10)
+    np.testing.assert_allclose(np.asarray(reverse), central, atol=1e-6)

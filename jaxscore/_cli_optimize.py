@@ -47,7 +47,7 @@ def add_parser(subparsers: Any) -> None:
     parser.add_argument("--seed", type=int, default=0, help="random seed of the restarts")
     parser.add_argument("--ascent-steps", type=int, default=0,
                         help="move each random start this many steps up its velocity scores first (default 0: off; 100 finds"
-                             " more actions with every score positive, at 1.2-2x the time)")
+                             " more actions with every score positive; planar benchmark: 1.05x a batch's time, about 2x one problem's)")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     parser.set_defaults(func=run)
 

@@ -7,7 +7,10 @@ weights and solver), so the ratio holds on a machine whose speed drifts.
 
 * ``rescore``: the re-scored candidate, ``rescore=True`` against ``False``;
 * ``ascent``: the velocity ascent of the random starts, ``ascent_steps=--ascent-steps``
-  against 0.
+  against 0;
+* ``retry``: the second round of the problems that fail on velocity alone, the
+  defaults (``retry_restarts=RETRY_RESTARTS``) against ``retry_restarts=0``. Also
+  counts the problems retried.
 
 For each listed shape group: the batch time (median of ``--repeats``), the alone
 time of its first ``--single`` problems (median of 3 calls each, then the median
@@ -20,6 +23,8 @@ Usage::
     .venv/bin/python benchmarks/bench_search_options.py --compare rescore --dims 2 --groups 0,2,4 --out benchmarks/results/rescore_cpu_d2
     .venv/bin/python benchmarks/bench_search_options.py --compare ascent --dims 2 --groups all \
         --guards benchmarks/results/optimize_cpu_d2 --out benchmarks/results/ascent_cpu_d2
+    .venv/bin/python benchmarks/bench_search_options.py --compare retry --dims 2 --groups all \
+        --guards benchmarks/results/optimize_cpu_d2 --out benchmarks/results/retry_cpu_d2
 """
 
 from __future__ import annotations
@@ -38,7 +43,7 @@ import numpy as np  # noqa: E402
 from bench_optimize import FORCE_LIMIT, MIN_NORMAL_FORCE, WEIGHTS, _draw_groups, _summary  # noqa: E402
 from optimize._solve import default_solver  # noqa: E402
 from optimize.random_problems import batch_problems  # noqa: E402
-from optimize.search import search, search_batch  # noqa: E402
+from optimize.search import RETRY_RESTARTS, _batch_needs_retry, search, search_batch  # noqa: E402
 from _results import write_results  # noqa: E402
 
 
@@ -52,6 +57,8 @@ def settings(args: argparse.Namespace) -> dict[bool, dict]:
     """The option's keyword arguments, on (``True``) and off."""
     if args.compare == "rescore":
         return {True: dict(rescore=True), False: dict(rescore=False)}
+    if args.compare == "retry":
+        return {True: dict(retry_restarts=RETRY_RESTARTS), False: dict(retry_restarts=0)}
     return {True: dict(ascent_steps=args.ascent_steps), False: dict(ascent_steps=0)}
 
 
@@ -75,6 +82,8 @@ def run_group(problems: list, args: argparse.Namespace, guards: np.ndarray | Non
         best = jax.block_until_ready(batches[on]())  # compiles the batch's parts
         positive = np.asarray(_summary(best.scores)["positive"])
         result[f"positive_{on}"] = int(positive.sum())
+        if not on and args.compare == "retry":  # the first round's best: which problems the second round takes
+            result["retried"] = int(np.asarray(_batch_needs_retry(batch, best)).sum())
         if guards is not None:
             result[f"guards_positive_{on}"] = int((positive & guards).sum())
     if guards is not None:
@@ -98,7 +107,7 @@ def run_group(problems: list, args: argparse.Namespace, guards: np.ndarray | Non
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--compare", choices=("rescore", "ascent"), default="rescore")
+    parser.add_argument("--compare", choices=("rescore", "ascent", "retry"), default="rescore")
     parser.add_argument("--ascent-steps", type=int, default=100, help="--compare ascent: the steps when on")
     parser.add_argument("--guards", default=None, help="bench_optimize.py --out prefix: count problems where a baseline met its guards")
     parser.add_argument("--dims", type=int, default=2)
@@ -134,14 +143,16 @@ def main(argv: list[str] | None = None) -> int:
         a_on, a_off = row["alone_ms_median_True"], row["alone_ms_median_False"]
         guarded = (f"{row['guards_positive_True']} / {row['guards_positive_False']} of {row['guards']}" if guards is not None else "-")
         lines.append(f"{n_a:3d} {n_av:4d} {row['count']:8d} | {row['positive_True']} / {row['positive_False']} | {guarded}"
-                     f" | {on:.2f} / {off:.2f} ({on / off:.2f}x) | {a_on:.1f} / {a_off:.1f} ({a_on / a_off:.2f}x)")
+                     f" | {on:.2f} / {off:.2f} ({on / off:.2f}x) | {a_on:.1f} / {a_off:.1f} ({a_on / a_off:.2f}x)"
+                     + (f" | retried {row['retried']}" if "retried" in row else ""))
         print(lines[-1], flush=True)
     if len(rows) > 1:
-        total = {k: sum(r[k] for r in rows) for k in rows[0] if k.startswith(("positive", "guards", "count"))}
+        total = {k: sum(r[k] for r in rows) for k in rows[0] if k.startswith(("positive", "guards", "count", "retried"))}
         weighted = {on: sum(r[f"batch_ms_per_problem_{on}"] * r["count"] for r in rows) / total["count"] for on in (True, False)}
         guarded = (f"{total['guards_positive_True']} / {total['guards_positive_False']} of {total['guards']}" if guards is not None else "-")
         lines.append(f"all  {total['count']:13d} | {total['positive_True']} / {total['positive_False']} | {guarded}"
-                     f" | {weighted[True]:.2f} / {weighted[False]:.2f} ({weighted[True] / weighted[False]:.2f}x) | -")
+                     f" | {weighted[True]:.2f} / {weighted[False]:.2f} ({weighted[True] / weighted[False]:.2f}x) | -"
+                     + (f" | retried {total['retried']}" if "retried" in total else ""))
         print(lines[-1], flush=True)
     if args.out:
         write_results(args.out, {"dims": args.dims, "args": vars(args), "groups": rows}, lines)

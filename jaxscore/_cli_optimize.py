@@ -48,6 +48,9 @@ def add_parser(subparsers: Any) -> None:
     parser.add_argument("--ascent-steps", type=int, default=0,
                         help="move each random start this many steps up its velocity scores first (default 0: off; 100 finds"
                              " more actions with every score positive; planar benchmark: 1.05x a batch's time, about 2x one problem's)")
+    parser.add_argument("--retry-restarts", type=int, default=None,
+                        help="random starts of the second round, for a problem whose best action fails on its velocity scores"
+                             " alone (default 16; 0: off)")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     parser.set_defaults(func=run)
 
@@ -155,12 +158,17 @@ def run(args: argparse.Namespace) -> int:
         raise CliError(f"--restarts: expected >= 1, got {args.restarts}")
     if args.ascent_steps < 0:
         raise CliError(f"--ascent-steps: expected >= 0, got {args.ascent_steps}")
+    from optimize.search import RETRY_RESTARTS
+
+    retry_restarts = RETRY_RESTARTS if args.retry_restarts is None else args.retry_restarts
+    if retry_restarts < 0:
+        raise CliError(f"--retry-restarts: expected >= 0, got {retry_restarts}")
     weights = parse_weights(args.weights)
     problem, info = load_problem(args.file)
     solver = default_solver() if args.method == "lbfgs" else make_solver("adam", max_steps=50, learning_rate=0.1)
     batch = jax.tree.map(lambda x: jnp.asarray(x)[None], problem)
     best = search_batch(batch, jax.random.key(args.seed), restarts=args.restarts, weights=weights, solver=solver, chunk_size=1, progress=False,
-                        ascent_steps=args.ascent_steps)
+                        ascent_steps=args.ascent_steps, retry_restarts=retry_restarts)
     best = jax.tree.map(lambda x: x[0], best)
     l = problem.system.n_contacts
     status = int(best.status)

@@ -33,6 +33,15 @@ its velocity command (:func:`_rescore_priority`, :func:`_rescored`).
 With ``ascent_steps > 0`` (opt-in) each random start whose velocity scores are not
 all positive first climbs them (:func:`_ascended_frame`): a search for the rare
 velocity commands with ``S_slide > 0`` that uniform starts seldom land on.
+
+With ``retry_restarts > 0`` (default :data:`RETRY_RESTARTS`) a problem whose best
+action fails on its velocity scores alone (every engaging and sticking score
+positive, ``S_crash`` or some ``S_slide`` not: :func:`_needs_retry`) gets a second
+round: ``retry_restarts`` more random starts, each ascended ``retry_ascent_steps``
+on its velocity scores (Adam, rate :data:`RETRY_ASCENT_RATE`), solved; the better of the two rounds is kept
+(:func:`_retried`). On the benchmark that criterion picks 8 of 1000 planar problems
+and 1 of 1000 spatial ones, exactly those where a baseline met its guards and the
+first round did not reach every score positive (docs/optimize.md, "Retry").
 """
 
 from __future__ import annotations
@@ -78,8 +87,13 @@ def _inside_budget(b_D: Array, problem: ActionProblem) -> Array:
     return jnp.clip(b_D, -max_force, max_force)
 
 
+# Adam's rate for the opt-in velocity ascent of the first round (radians of the
+# Cayley chart per step, about); the second round's is RETRY_ASCENT_RATE.
+_ASCENT_RATE = 0.05
+
+
 def initial_params(
-    problem: ActionProblem, key: Array, restarts: int, from_ochs: bool = True, ascent_steps: int = 0
+    problem: ActionProblem, key: Array, restarts: int, from_ochs: bool = True, ascent_steps: int = 0, ascent_rate: float = _ASCENT_RATE
 ) -> ActionParams:
     """``restarts`` starts (leaves stacked on axis 0): OCHS first if ``from_ochs``.
 
@@ -89,14 +103,15 @@ def initial_params(
     command (spatial: some command inside the friction pyramid). The others are
     random frames with ``b_D = 0`` (:func:`_screened_frame`). With ``ascent_steps``
     (static) > 0, each random start whose velocity scores are not all positive is
-    moved that many steps up them (:func:`_ascended_where_needed`).
+    moved that many steps up them (:func:`_ascended_where_needed`), Adam's rate
+    ``ascent_rate``.
     """
     keys = jax.random.split(key, restarts)
     starts = jax.vmap(lambda k: _screened_frame(problem, k, SCREEN))(keys)
     ochs_first = from_ochs and problem.n_av > 0
     if ascent_steps > 0 and restarts > ochs_first:  # not the OCHS start: it is replaced below
         rest = jax.tree.map(lambda x: x[int(ochs_first):], starts)
-        rest = jax.vmap(lambda start: _ascended_where_needed(problem, start, ascent_steps))(rest)
+        rest = jax.vmap(lambda start: _ascended_where_needed(problem, start, ascent_steps, ascent_rate))(rest)
         starts = jax.tree.map(lambda x, r: x.at[int(ochs_first):].set(r), starts, rest)
     if ochs_first:
         baseline = ochs(problem).action
@@ -139,11 +154,7 @@ def _velocity_margin(problem: ActionProblem, params: ActionParams) -> Array:
     return jnp.minimum(crash_score(system, action), slide)
 
 
-# Adam's rate for the velocity ascent (radians of the Cayley chart per step, about).
-_ASCENT_RATE = 0.05
-
-
-def _ascended_frame(problem: ActionProblem, start: ActionParams, steps: int) -> ActionParams:
+def _ascended_frame(problem: ActionProblem, start: ActionParams, steps: int, rate: float = _ASCENT_RATE) -> ActionParams:
     """``start`` moved ``steps`` Adam steps up :func:`_velocity_margin` (its subgradient),
     the chart re-centred there (``base <- base cay(A)``, ``skew = 0``), with the margin
     LP's force command where the velocity scores end positive (:func:`_with_margin_force`).
@@ -153,7 +164,7 @@ def _ascended_frame(problem: ActionProblem, start: ActionParams, steps: int) -> 
     random frames (docs/optimize.md, "Velocity ascent"); the feasibility phase, which
     moves forces and velocity together, mostly does not.
     """
-    optimizer = optax.adam(_ASCENT_RATE)
+    optimizer = optax.adam(rate)
 
     def margin(skew: Array) -> Array:
         return _velocity_margin(problem, start._replace(skew=skew))
@@ -174,9 +185,16 @@ def _ascended_frame(problem: ActionProblem, start: ActionParams, steps: int) -> 
     return _with_margin_force(problem, centred)
 
 
-def _check_ascent_steps(ascent_steps: int) -> None:
-    if isinstance(ascent_steps, bool) or not isinstance(ascent_steps, (int, np.integer)) or ascent_steps < 0:
-        raise ValueError(f"ascent_steps: expected an integer >= 0, got {ascent_steps!r}")
+def _check_count(name: str, value: int) -> None:
+    """One-line ``ValueError`` unless ``value`` is an integer >= 0 (``name`` the argument)."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
+        raise ValueError(f"{name}: expected an integer >= 0, got {value!r}")
+
+
+def _check_counts(ascent_steps: int, retry_restarts: int, retry_ascent_steps: int) -> None:
+    _check_count("ascent_steps", ascent_steps)
+    _check_count("retry_restarts", retry_restarts)
+    _check_count("retry_ascent_steps", retry_ascent_steps)
 
 
 def _needs_ascent(problem: ActionProblem, start: ActionParams) -> Array:
@@ -184,9 +202,9 @@ def _needs_ascent(problem: ActionProblem, start: ActionParams) -> Array:
     return ~(_velocity_margin(problem, start) > 0)
 
 
-def _ascended_where_needed(problem: ActionProblem, start: ActionParams, steps: int) -> ActionParams:
+def _ascended_where_needed(problem: ActionProblem, start: ActionParams, steps: int, rate: float = _ASCENT_RATE) -> ActionParams:
     """:func:`_ascended_frame` of ``start`` where :func:`_needs_ascent`, else ``start``."""
-    ascended = _ascended_frame(problem, start, steps)
+    ascended = _ascended_frame(problem, start, steps, rate)
     needed = _needs_ascent(problem, start)
     return jax.tree.map(lambda a, b: jnp.where(needed, a, b), ascended, start)
 
@@ -286,6 +304,74 @@ def _merit(solution: Solution, problem: ActionProblem, weights: Weights, infeasi
     return jnp.where(ok, finite, fallback)
 
 
+RETRY_RESTARTS = 16
+"""Default ``retry_restarts``: random starts of the second round (:func:`_retried`)."""
+RETRY_ASCENT_STEPS = 100
+"""Default ``retry_ascent_steps``: velocity-ascent steps of each second-round start."""
+RETRY_ASCENT_RATE = 0.1
+"""Adam's rate of the second round's ascent.
+
+Chosen on the benchmark's problems where the first round fails on velocity alone
+(docs/optimize.md, "Retry"), as successes of 6 seeds each of the second round alone
+on planar 142, 464, 732, 876: 16 starts of 100 steps at 0.1: 5, 5, 6, 5 (spatial 391:
+4 of 4); 16 of 200 at 0.05 (the first round's rate): 0, 4, 4, 4 of 4, at twice the
+ascent's cost; 8 of 100 at 0.1: 3, 5, 6, 3; 16 of 60 at 0.15: 4, 6, 6, 5. On 125, 681,
+697 and 750 none did (``optimize_misses.py`` found no all-positive action there
+either)."""
+
+
+def _needs_retry(problem: ActionProblem, best: Solution) -> Array:
+    """Whether ``best`` fails on its velocity scores alone: status ``scores_negative``,
+    every engaging and sticking barrier argument positive, ``S_crash`` or some
+    ``S_slide`` not. Forces exist for the contacts; the velocity command is what the
+    first round did not find, and the ascent climbs exactly those scores."""
+    contacts = problem.system.active.shape[-1]
+    negative = best.negative  # [crash, engage - n_min (l), stick (l), slide (l)]
+    force = jnp.any(negative[1 : 1 + 2 * contacts])
+    velocity = negative[0] | jnp.any(negative[1 + 2 * contacts :])
+    return (best.status == RESULTS.scores_negative) & velocity & ~force
+
+
+def _retry_starts(problem: ActionProblem, key: Array, restarts: int, ascent_steps: int) -> ActionParams:
+    """The second round's starts: ``restarts`` random ones from ``fold_in(key, 1)``
+    (the first round's key is ``key``), each ascended where its velocity scores are
+    not all positive."""
+    return initial_params(problem, jax.random.fold_in(key, 1), restarts, from_ochs=False, ascent_steps=ascent_steps, ascent_rate=RETRY_ASCENT_RATE)
+
+
+def _better(problem: ActionProblem, first: Solution, second: Solution, weights: Weights, infeasible_rank: str) -> Solution:
+    """The better of two solutions by the search's ranking (``first`` on ties)."""
+    both = jax.tree.map(lambda a, b: jnp.stack([a, b]), first, second)
+    return _take(both, jnp.argmax(_merit(both, problem, weights, infeasible_rank)))
+
+
+def _retried(
+    problem: ActionProblem,
+    key: Array,
+    best: Solution,
+    weights: Weights,
+    solver: Solver,
+    infeasible_rank: str,
+    rescore: bool,
+    restarts: int,
+    ascent_steps: int,
+) -> Solution:
+    """``best``, or where :func:`_needs_retry` the better of it and a second round's best.
+
+    A ``lax.cond``: one problem's search pays the second round only where it is
+    needed (under ``vmap`` the cond becomes a select and every problem pays it;
+    :func:`search_batch` chooses on the host instead, :func:`_retried_batch`).
+    """
+
+    def second_round() -> Solution:
+        starts = _retry_starts(problem, key, restarts, ascent_steps)
+        solutions = jax.vmap(lambda p: solve(problem, p, weights, solver))(starts)
+        again = best_of(problem, starts, solutions, weights, False, infeasible_rank, rescore=rescore)
+        return _better(problem, best, again, weights, infeasible_rank)
+
+    return jax.lax.cond(_needs_retry(problem, best), second_round, lambda: best)
+
+
 def search(
     problem: ActionProblem,
     key: Array,
@@ -296,6 +382,8 @@ def search(
     infeasible_rank: str = "weighted",
     rescore: bool = True,
     ascent_steps: int = 0,
+    retry_restarts: int = RETRY_RESTARTS,
+    retry_ascent_steps: int = RETRY_ASCENT_STEPS,
 ) -> Solution:
     """Best of ``restarts`` solves of one problem (jittable, vmappable; ``restarts`` static).
 
@@ -305,6 +393,9 @@ def search(
     ``ascent_steps`` (static, default 0: off): move each random start this many steps
     up its velocity scores before its solve (:func:`_ascended_frame`): more problems
     end with every score positive, at a cost (docs/optimize.md, "Velocity ascent").
+    ``retry_restarts``, ``retry_ascent_steps`` (static; ``retry_restarts=0``: off): the
+    second round of a problem that fails on its velocity scores alone (:func:`_retried`).
+    Under ``vmap`` every problem pays that round: use :func:`search_batch` for batches.
 
     Examples:
       >>> import jax, jax.numpy as jnp, jaxscore
@@ -317,11 +408,14 @@ def search(
     """
     if infeasible_rank not in INFEASIBLE_RANKS:
         raise ValueError(f"infeasible_rank: expected one of {INFEASIBLE_RANKS}, got {infeasible_rank!r}")
-    _check_ascent_steps(ascent_steps)
+    _check_counts(ascent_steps, retry_restarts, retry_ascent_steps)
     solver = default_solver() if solver is None else solver
     starts = initial_params(problem, key, restarts, from_ochs, ascent_steps)
     solutions = jax.vmap(lambda p: solve(problem, p, weights, solver))(starts)
-    return best_of(problem, starts, solutions, weights, from_ochs, infeasible_rank, rescore=rescore)
+    best = best_of(problem, starts, solutions, weights, from_ochs, infeasible_rank, rescore=rescore)
+    if retry_restarts > 0 and problem.n_av > 0:
+        best = _retried(problem, key, best, weights, solver, infeasible_rank, rescore, retry_restarts, retry_ascent_steps)
+    return best
 
 
 def best_of(
@@ -360,7 +454,9 @@ def _search_chunk(
     ascent_steps: int = 0,
 ) -> Solution:
     def one(problem: ActionProblem, key: Array) -> Solution:
-        return search(problem, key, restarts, weights, solver, from_ochs, infeasible_rank, rescore, ascent_steps)
+        # No second round here: under vmap every problem would pay it; search_batch
+        # retries the few that need it afterwards (_retried_batch).
+        return search(problem, key, restarts, weights, solver, from_ochs, infeasible_rank, rescore, ascent_steps, retry_restarts=0)
 
     return jax.vmap(one)(problems, keys)
 
@@ -370,7 +466,7 @@ def _search_one(
     restarts: int, weights: Weights, solver: Solver, from_ochs: bool, infeasible_rank: str, rescore: bool, ascent_steps: int = 0
 ) -> Any:
     # One callable per configuration: sharded_map caches its compiled program per callable.
-    return lambda problem, key: search(problem, key, restarts, weights, solver, from_ochs, infeasible_rank, rescore, ascent_steps)
+    return lambda problem, key: search(problem, key, restarts, weights, solver, from_ochs, infeasible_rank, rescore, ascent_steps, retry_restarts=0)
 
 
 @functools.partial(jax.jit, static_argnames=("restarts", "from_ochs"))
@@ -430,12 +526,14 @@ def _ascended_lanes(problems: ActionProblem, starts: ActionParams, from_ochs: bo
 
 
 def _padded_size(count: int) -> int:
-    """``count`` rounded up to ``2^k * (1, 1.25, 1.5 or 1.75)`` (at least 8): at most
-    25 % padding and four compiled sizes per doubling."""
-    size = 8
+    """``count`` rounded up to 1, 2, 4 or 8, or above 8 to ``2^k * (1, 1.25, 1.5 or
+    1.75)``: at most 25 % padding there and four compiled sizes per doubling. Small
+    counts are the common case (a second round takes about 1 % of the benchmark's
+    problems, the command line one problem), so they are not padded to 8."""
+    size = 1
     while size < count:
         octave = 1 << (size.bit_length() - 1)
-        size += octave // 4
+        size += size if size < 8 else octave // 4
     return size
 
 
@@ -481,6 +579,69 @@ def _best_of_lanes(
     return jax.vmap(one)(problems, starts, per_problem, rescored)
 
 
+def _search_lanes(
+    problems: ActionProblem,
+    starts: ActionParams,
+    weights: Weights,
+    solver: Solver,
+    from_ochs: bool,
+    infeasible_rank: str,
+    rescore: bool,
+    size: int,
+    progress: bool,
+) -> Solution:
+    """Best per problem of ``starts`` (``(count, restarts)``) by the ``"lanes"`` schedule,
+    ``size * restarts`` lanes stepped at once."""
+    count, restarts = jax.tree.leaves(starts)[0].shape[:2]
+    lanes = jax.tree.map(lambda x: x.reshape((count * restarts,) + x.shape[2:]), starts)
+    lane_problem = jnp.repeat(jnp.arange(count, dtype=jnp.int32), restarts)
+    states = solve_lanes(problems, lane_problem, lanes, weights, solver, width=size * restarts, progress=progress)
+    solutions = _lane_solutions(problems, lane_problem, states, weights)
+    rescored = _rescored_lanes(problems, restarts, solutions, weights) if rescore else None
+    return _best_of_lanes(problems, starts, solutions, rescored, weights, from_ochs, infeasible_rank)
+
+
+@jax.jit
+def _batch_needs_retry(problems: ActionProblem, best: Solution) -> Array:
+    return jax.vmap(_needs_retry)(problems, best)
+
+
+@functools.partial(jax.jit, static_argnames=("restarts", "ascent_steps"))
+def _batch_retry_starts(problems: ActionProblem, keys: Array, restarts: int, ascent_steps: int) -> ActionParams:
+    return jax.vmap(lambda p, k: _retry_starts(p, k, restarts, ascent_steps))(problems, keys)
+
+
+@functools.partial(jax.jit, static_argnames="infeasible_rank")
+def _batch_better(problems: ActionProblem, first: Solution, second: Solution, weights: Weights, infeasible_rank: str) -> Solution:
+    return jax.vmap(lambda p, a, b: _better(p, a, b, weights, infeasible_rank))(problems, first, second)
+
+
+def _retried_batch(
+    problems: ActionProblem,
+    keys: Array,
+    best: Solution,
+    weights: Weights,
+    solver: Solver,
+    infeasible_rank: str,
+    rescore: bool,
+    restarts: int,
+    ascent_steps: int,
+    size: int,
+) -> Solution:
+    """:func:`_retried` of every problem (``keys`` their search keys), paying the second
+    round only for those that need it: chosen on the host, solved as one lane pool
+    (padded to few sizes), the better of the two rounds written back."""
+    wanted = np.flatnonzero(np.asarray(_batch_needs_retry(problems, best)))
+    if not wanted.size:
+        return best
+    index = jnp.asarray(_padded_rows(wanted))
+    subset = _take(problems, index)
+    starts = _batch_retry_starts(subset, keys[index], restarts, ascent_steps)
+    again = _search_lanes(subset, starts, weights, solver, False, infeasible_rank, rescore, min(size, int(index.size)), False)
+    better = _batch_better(subset, _take(best, index), again, weights, infeasible_rank)
+    return jax.tree.map(lambda x, b: x.at[index].set(b), best, better)
+
+
 SCHEDULES = ("lanes", "chunks")
 
 
@@ -498,6 +659,8 @@ def search_batch(
     schedule: str = "lanes",
     rescore: bool = True,
     ascent_steps: int = 0,
+    retry_restarts: int = RETRY_RESTARTS,
+    retry_ascent_steps: int = RETRY_ASCENT_STEPS,
 ) -> Solution:
     """:func:`search` over a batch of problems (leaves stacked on axis 0).
 
@@ -522,6 +685,11 @@ def search_batch(
 
     ``ascent_steps``: as in :func:`search` (default 0: off).
 
+    ``retry_restarts``, ``retry_ascent_steps``: as in :func:`search`; the problems
+    that need the second round are chosen on the host after the first, and only
+    those are solved again, in one lane pool (:func:`_retried_batch`; both
+    schedules, ``mesh`` or not).
+
     ``progress`` shows a tqdm bar on stderr (default: when more than ``chunk_size``
     problems).
 
@@ -532,7 +700,7 @@ def search_batch(
         raise ValueError(f"schedule: expected one of {SCHEDULES}, got {schedule!r}")
     if infeasible_rank not in INFEASIBLE_RANKS:
         raise ValueError(f"infeasible_rank: expected one of {INFEASIBLE_RANKS}, got {infeasible_rank!r}")
-    _check_ascent_steps(ascent_steps)
+    _check_counts(ascent_steps, retry_restarts, retry_ascent_steps)
     solver = default_solver() if solver is None else solver
     count = int(jax.tree.leaves(problems)[0].shape[0])
     keys = jax.random.split(key, count)
@@ -543,12 +711,30 @@ def search_batch(
         starts = _batch_starts(problems, keys, restarts, from_ochs)
         if ascent_steps > 0:
             starts = _ascended_lanes(problems, starts, from_ochs, ascent_steps)
-        lanes = jax.tree.map(lambda x: x.reshape((count * restarts,) + x.shape[2:]), starts)
-        lane_problem = jnp.repeat(jnp.arange(count, dtype=jnp.int32), restarts)
-        states = solve_lanes(problems, lane_problem, lanes, weights, solver, width=size * restarts, progress=progress)
-        solutions = _lane_solutions(problems, lane_problem, states, weights)
-        rescored = _rescored_lanes(problems, restarts, solutions, weights) if rescore else None
-        return _best_of_lanes(problems, starts, solutions, rescored, weights, from_ochs, infeasible_rank)
+        best = _search_lanes(problems, starts, weights, solver, from_ochs, infeasible_rank, rescore, size, progress)
+    else:
+        best = _search_chunks(problems, keys, weights, restarts, solver, from_ochs, infeasible_rank, rescore, ascent_steps, size, progress, mesh)
+    if retry_restarts > 0 and problems.n_av > 0:
+        best = _retried_batch(problems, keys, best, weights, solver, infeasible_rank, rescore, retry_restarts, retry_ascent_steps, size)
+    return best
+
+
+def _search_chunks(
+    problems: ActionProblem,
+    keys: Array,
+    weights: Weights,
+    restarts: int,
+    solver: Solver,
+    from_ochs: bool,
+    infeasible_rank: str,
+    rescore: bool,
+    ascent_steps: int,
+    size: int,
+    progress: bool,
+    mesh: Any,
+) -> Solution:
+    """The ``"chunks"`` schedule of :func:`search_batch` (first round only)."""
+    count = int(jax.tree.leaves(problems)[0].shape[0])
     chunks = range(0, count, size)
     if progress:
         from tqdm import tqdm

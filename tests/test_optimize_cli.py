@@ -42,6 +42,26 @@ def test_ascent_steps_option_reaches_the_search(capsys, monkeypatch):
     assert out["status"] in ("successful", "max_steps_reached") and out["goal_included"]
 
 
+@pytest.mark.parametrize("argv, expected", [([], 16), (["--retry-restarts", "3"], 3), (["--retry-restarts", "0"], None)])
+def test_retry_restarts_option_reaches_the_search(capsys, monkeypatch, argv, expected):
+    """The second round's size goes to search_batch (16 by default; 0: no second round)."""
+    import importlib
+
+    search_module = importlib.import_module("optimize.search")
+    seen = []
+    original = search_module._retried_batch
+
+    def spy(*args):
+        seen.append(args[7])  # restarts
+        return original(*args)
+
+    monkeypatch.setattr(search_module, "_retried_batch", spy)
+    assert main(["optimize", "--json", "--restarts", "4", "--weights", "crash=1", *argv]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert seen == ([] if expected is None else [expected])
+    assert out["status"] in ("successful", "max_steps_reached") and out["goal_included"]
+
+
 def test_table_output_bundled_block(capsys):
     assert main(["optimize", "--restarts", "4", "--weights", "crash=1"]) == 0
     out = capsys.readouterr().out
@@ -55,6 +75,7 @@ def test_table_output_bundled_block(capsys):
         (["optimize", "--weights", "crush=1"], "--weights: expected name=value"),
         (["optimize", "--restarts", "0"], "--restarts: expected >= 1"),
         (["optimize", "--ascent-steps", "-1"], "--ascent-steps: expected >= 0"),
+        (["optimize", "--retry-restarts", "-2"], "--retry-restarts: expected >= 0"),
         (["optimize", "/nonexistent.json"], "/nonexistent.json:"),
     ],
 )

@@ -217,7 +217,9 @@ def test_search_without_a_feasible_action_ranks_by_the_weights_and_never_loses_t
     from optimize.search import search
 
     hopeless = block_problem(force_limit=1.0, min_normal_force=100.0)
-    run = jax.jit(search, static_argnames=("restarts", "infeasible_rank"))
+    # No second round: its forces fail, so it would not run (test_retry_...), but it
+    # would double the compilation.
+    run = jax.jit(functools.partial(search, retry_restarts=0), static_argnames=("restarts", "infeasible_rank"))
     weighted = run(hopeless, jax.random.key(0), restarts=1, weights=WEIGHTS)
     fewest = run(hopeless, jax.random.key(0), restarts=1, weights=WEIGHTS, infeasible_rank="fewest_negative")
     assert int(weighted.status) == RESULTS.scores_negative and int(fewest.status) == RESULTS.scores_negative
@@ -230,7 +232,14 @@ def test_search_without_a_feasible_action_ranks_by_the_weights_and_never_loses_t
     stacked = jax.tree.map(lambda x: x[None], hopeless)
     with pytest.raises(ValueError, match="ascent_steps: expected an integer >= 0"):
         search(hopeless, jax.random.key(0), restarts=1, ascent_steps=-1)
-    bad = (("schedule", {"schedule": "fifo"}), ("infeasible_rank", {"infeasible_rank": "best"}), ("ascent_steps", {"ascent_steps": 2.5}))
+    with pytest.raises(ValueError, match="retry_restarts: expected an integer >= 0"):
+        search(hopeless, jax.random.key(0), restarts=1, retry_restarts=-1)
+    bad = (
+        ("schedule", {"schedule": "fifo"}),
+        ("infeasible_rank", {"infeasible_rank": "best"}),
+        ("ascent_steps", {"ascent_steps": 2.5}),
+        ("retry_ascent_steps", {"retry_ascent_steps": -3}),
+    )
     for field, kwargs in bad:
         with pytest.raises(ValueError, match=field) as error:
             search_batch(stacked, jax.random.key(0), restarts=1, **kwargs)
@@ -525,3 +534,62 @@ def test_velocity_margin_matches_the_core_scores_under_vmap_and_its_gradient_mat
     assert np.max(np.abs(central)) > 1e-3  # the margin moves with the frame
     np.testing.assert_allclose(np.asarray(forward), np.asarray(reverse), atol=1e-10)
     np.testing.assert_allclose(np.asarray(reverse), central, atol=1e-6)
+
+
+def _finished(problem, alpha):
+    """The block's action at finger angle ``alpha`` with the margin LP's force command, finished (exact scores, status)."""
+    from optimize._solve import finish
+    from optimize.search import _with_margin_force
+
+    params = _with_margin_force(problem, alpha_params(problem, alpha, 0.0))
+    return finish(params, problem, WEIGHTS, jnp.zeros((), jnp.int32), jnp.zeros((), bool))
+
+
+def test_retry_takes_the_problems_that_fail_on_velocity_alone_and_rescues_them():
+    """The second round's criterion: the finger at 1.5 rad has working forces (the
+    margin LP) and S_slide < 0, so it is retried; an all-positive action and one whose
+    forces fail (100 N of normal force on a 1 N budget) are not, and come back bit for
+    bit. The retried one comes back with every score positive, the better of both
+    rounds; the batch (host choice, one lane pool) gives what the single search gives."""
+    from optimize._solve import all_positive_status
+    from optimize.search import _needs_retry, _retried, _retried_batch
+
+    restarts, steps = 2, 30
+    problems = [block_problem(p_x=0.2), block_problem(p_x=-0.2), block_problem(force_limit=1.0, min_normal_force=100.0)]
+    bests = [_finished(problems[0], 1.5), _finished(problems[1], 0.0), _finished(problems[2], 0.0)]
+    assert [bool(_needs_retry(p, b)) for p, b in zip(problems, bests)] == [True, False, False]
+    assert int(bests[0].status) == RESULTS.scores_negative
+    assert int(bests[1].status) in (RESULTS.successful, RESULTS.max_steps_reached)
+    assert int(bests[2].status) == RESULTS.scores_negative
+
+    keys = jax.random.split(jax.random.key(3), 3)
+    retry = jax.jit(lambda p, k, b: _retried(p, k, b, WEIGHTS, default_solver(), "weighted", True, restarts, steps))
+    singles = [retry(p, k, b) for p, k, b in zip(problems, keys, bests)]
+    assert bool(all_positive_status(singles[0].status)), singles[0].negative
+    assert float(singles[0].scores.crash) > 0.4
+    for kept, best in zip(singles[1:], bests[1:]):
+        for leaf, original in zip(jax.tree.leaves(kept), jax.tree.leaves(best)):
+            np.testing.assert_array_equal(np.asarray(leaf), np.asarray(original))
+
+    stacked = jax.tree.map(lambda *x: jnp.stack(x), *problems)
+    stacked_best = jax.tree.map(lambda *x: jnp.stack(x), *bests)
+    batch = _retried_batch(stacked, keys, stacked_best, WEIGHTS, default_solver(), "weighted", True, restarts, steps, 3)
+    np.testing.assert_array_equal(np.asarray(batch.status), [int(s.status) for s in singles])
+    np.testing.assert_allclose(float(batch.objective[0]), float(singles[0].objective), rtol=1e-6)
+    np.testing.assert_allclose(float(batch.scores.crash[0]), float(singles[0].scores.crash), atol=1e-6)
+    for i in (1, 2):
+        for leaf, original in zip(jax.tree.leaves(jax.tree.map(lambda x: x[i], batch)), jax.tree.leaves(bests[i])):
+            np.testing.assert_array_equal(np.asarray(leaf), np.asarray(original))
+
+
+def test_padded_sizes_are_few_and_waste_little():
+    """The host-chosen lane calls (re-score, ascent, second round) pad their count to
+    few sizes (one compilation each): 1, 2, 4, 8, then at most 25 % padding."""
+    from optimize.search import _padded_rows, _padded_size
+
+    sizes = [_padded_size(count) for count in range(1, 301)]
+    assert sizes[:9] == [1, 2, 4, 4, 8, 8, 8, 8, 10]
+    for count, size in enumerate(sizes, start=1):
+        assert count <= size and (size <= 8 or size <= 1.25 * count + 1e-9), (count, size)
+    assert sizes == sorted(sizes) and len(set(sizes)) == 25  # 1, 2, 4, then four per doubling from 8 to 320
+    np.testing.assert_array_equal(_padded_rows(np.array([5, 9, 11])), [5, 9, 11, 5])

@@ -536,7 +536,7 @@ def test_velocity_margin_matches_the_core_scores_under_vmap_and_its_gradient_mat
     np.testing.assert_allclose(np.asarray(reverse), central, atol=1e-6)
 
 
-def _finished(problem, alpha):
+def _finished_with_margin_force(problem, alpha):
     """The block's action at finger angle ``alpha`` with the margin LP's force command, finished (exact scores, status)."""
     from optimize._solve import finish
     from optimize.search import _with_margin_force
@@ -556,7 +556,7 @@ def test_retry_takes_the_problems_that_fail_on_velocity_alone_and_rescues_them()
 
     restarts, steps = 2, 30
     problems = [block_problem(p_x=0.2), block_problem(p_x=-0.2), block_problem(force_limit=1.0, min_normal_force=100.0)]
-    bests = [_finished(problems[0], 1.5), _finished(problems[1], 0.0), _finished(problems[2], 0.0)]
+    bests = [_finished_with_margin_force(p, a) for p, a in zip(problems, (1.5, 0.0, 0.0))]
     assert [bool(_needs_retry(p, b)) for p, b in zip(problems, bests)] == [True, False, False]
     assert int(bests[0].status) == RESULTS.scores_negative
     assert int(bests[1].status) in (RESULTS.successful, RESULTS.max_steps_reached)

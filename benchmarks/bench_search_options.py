@@ -10,7 +10,11 @@ weights and solver), so the ratio holds on a machine whose speed drifts.
   against 0;
 * ``retry``: the second round of the problems that fail on velocity alone, the
   defaults (``retry_restarts=RETRY_RESTARTS``) against ``retry_restarts=0``. Also
-  counts the problems retried.
+  counts the problems retried;
+* ``skip``: skipping the solves of problems whose forces are certified infeasible,
+  ``skip_forces_infeasible=True`` against ``False``. Also counts the certified
+  problems, and compares the best S_crash on them (the ranking's score with
+  ``w_crash`` dominant) with and without their solves.
 
 For each listed shape group: the batch time (median of ``--repeats``), the alone
 time of its first ``--single`` problems (median of 3 calls each, then the median
@@ -25,6 +29,8 @@ Usage::
         --guards benchmarks/results/optimize_cpu_d2 --out benchmarks/results/ascent_cpu_d2
     .venv/bin/python benchmarks/bench_search_options.py --compare retry --dims 2 --groups all \
         --guards benchmarks/results/optimize_cpu_d2 --out benchmarks/results/retry_cpu_d2
+    .venv/bin/python benchmarks/bench_search_options.py --compare skip --dims 2 --groups all \
+        --guards benchmarks/results/optimize_cpu_d2 --out benchmarks/results/skip_cpu_d2
 """
 
 from __future__ import annotations
@@ -43,7 +49,7 @@ import numpy as np  # noqa: E402
 from bench_optimize import FORCE_LIMIT, MIN_NORMAL_FORCE, WEIGHTS, _draw_groups, _summary  # noqa: E402
 from optimize._solve import default_solver  # noqa: E402
 from optimize.random_problems import batch_problems  # noqa: E402
-from optimize.search import RETRY_RESTARTS, _batch_needs_retry, search, search_batch  # noqa: E402
+from optimize.search import RETRY_RESTARTS, _batch_forces_infeasible, _batch_needs_retry, search, search_batch  # noqa: E402
 from _results import write_results  # noqa: E402
 
 
@@ -59,6 +65,8 @@ def settings(args: argparse.Namespace) -> dict[bool, dict]:
         return {True: dict(rescore=True), False: dict(rescore=False)}
     if args.compare == "retry":
         return {True: dict(retry_restarts=RETRY_RESTARTS), False: dict(retry_restarts=0)}
+    if args.compare == "skip":
+        return {True: dict(skip_forces_infeasible=True), False: dict(skip_forces_infeasible=False)}
     return {True: dict(ascent_steps=args.ascent_steps), False: dict(ascent_steps=0)}
 
 
@@ -68,7 +76,7 @@ def run_group(problems: list, args: argparse.Namespace, guards: np.ndarray | Non
     keys = jax.random.split(jax.random.key(args.seed), count)
     first = jax.tree.map(lambda x: x[0], batch)
     result: dict = {"count": count}
-    batches, alone = {}, {}
+    batches, alone, crash = {}, {}, {}
     for on, options in settings(args).items():
         batches[on] = lambda options=options: search_batch(
             batch, jax.random.key(args.seed), restarts, WEIGHTS, solver, chunk_size=count, progress=False, **options
@@ -82,12 +90,20 @@ def run_group(problems: list, args: argparse.Namespace, guards: np.ndarray | Non
         best = jax.block_until_ready(batches[on]())  # compiles the batch's parts
         positive = np.asarray(_summary(best.scores)["positive"])
         result[f"positive_{on}"] = int(positive.sum())
+        crash[on] = np.asarray(best.scores.crash)
         if not on and args.compare == "retry":  # the first round's best: which problems the second round takes
             result["retried"] = int(np.asarray(_batch_needs_retry(batch, best)).sum())
         if guards is not None:
             result[f"guards_positive_{on}"] = int((positive & guards).sum())
     if guards is not None:
         result["guards"] = int(guards.sum())
+    if args.compare == "skip":
+        certified = np.asarray(_batch_forces_infeasible(batch))
+        result["certified"] = int(certified.sum())
+        gap = (crash[True] - crash[False])[certified]  # on - off, S_crash of the certified problems
+        result["certified_crash_gap_min"] = float(gap.min()) if gap.size else 0.0
+        result["certified_crash_gap_median"] = float(np.median(gap)) if gap.size else 0.0
+        result["certified_crash_below_1e-3"] = int(np.sum(gap < -1e-3))
     batch_s = {True: [], False: []}
     for _ in range(args.repeats):
         for on in (True, False):
@@ -107,7 +123,7 @@ def run_group(problems: list, args: argparse.Namespace, guards: np.ndarray | Non
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--compare", choices=("rescore", "ascent", "retry"), default="rescore")
+    parser.add_argument("--compare", choices=("rescore", "ascent", "retry", "skip"), default="rescore")
     parser.add_argument("--ascent-steps", type=int, default=100, help="--compare ascent: the steps when on")
     parser.add_argument("--guards", default=None, help="bench_optimize.py --out prefix: count problems where a baseline met its guards")
     parser.add_argument("--dims", type=int, default=2)
@@ -144,15 +160,21 @@ def main(argv: list[str] | None = None) -> int:
         guarded = (f"{row['guards_positive_True']} / {row['guards_positive_False']} of {row['guards']}" if guards is not None else "-")
         lines.append(f"{n_a:3d} {n_av:4d} {row['count']:8d} | {row['positive_True']} / {row['positive_False']} | {guarded}"
                      f" | {on:.2f} / {off:.2f} ({on / off:.2f}x) | {a_on:.1f} / {a_off:.1f} ({a_on / a_off:.2f}x)"
-                     + (f" | retried {row['retried']}" if "retried" in row else ""))
+                     + (f" | retried {row['retried']}" if "retried" in row else "")
+                     + (f" | certified {row['certified']}, S_crash on - off there: min {row['certified_crash_gap_min']:.2e},"
+                        f" median {row['certified_crash_gap_median']:.2e}, {row['certified_crash_below_1e-3']} below -1e-3"
+                        if "certified" in row else ""))
         print(lines[-1], flush=True)
     if len(rows) > 1:
-        total = {k: sum(r[k] for r in rows) for k in rows[0] if k.startswith(("positive", "guards", "count", "retried"))}
+        total = {k: sum(r[k] for r in rows) for k in rows[0]
+                 if k.startswith(("positive", "guards", "count", "retried")) or k in ("certified", "certified_crash_below_1e-3")}
         weighted = {on: sum(r[f"batch_ms_per_problem_{on}"] * r["count"] for r in rows) / total["count"] for on in (True, False)}
         guarded = (f"{total['guards_positive_True']} / {total['guards_positive_False']} of {total['guards']}" if guards is not None else "-")
         lines.append(f"all  {total['count']:13d} | {total['positive_True']} / {total['positive_False']} | {guarded}"
                      f" | {weighted[True]:.2f} / {weighted[False]:.2f} ({weighted[True] / weighted[False]:.2f}x) | -"
-                     + (f" | retried {total['retried']}" if "retried" in total else ""))
+                     + (f" | retried {total['retried']}" if "retried" in total else "")
+                     + (f" | certified {total['certified']}, {total['certified_crash_below_1e-3']} with S_crash lower by"
+                        " more than 1e-3" if "certified" in total else ""))
         print(lines[-1], flush=True)
     if args.out:
         write_results(args.out, {"dims": args.dims, "args": vars(args), "groups": rows}, lines)

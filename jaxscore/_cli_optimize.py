@@ -144,8 +144,13 @@ def _scores_dict(scores: Any) -> dict[str, Any]:
 
 
 def _negative_names(negative: np.ndarray, l: int) -> list[str]:
-    names = ["crash"] + [f"engage[{i}]" for i in range(l)] + [f"stick[{i}]" for i in range(l)] + [f"slide[{i}]" for i in range(l)]
-    return [name for name, bad in zip(names, negative) if bad]
+    from optimize._solve import negative_groups
+
+    groups = negative_groups(negative, l)
+    names = ["crash"] if groups.crash else []
+    for field in ("engage", "stick", "slide"):
+        names += [f"{field}[{i}]" for i, bad in enumerate(getattr(groups, field)) if bad]
+    return names
 
 
 def run(args: argparse.Namespace) -> int:

@@ -14,6 +14,10 @@ Single-instance functions; batch with ``jax.vmap`` (or :func:`search_batch`).
   pool, so a batch doesn't wait for its slowest solve: ``optimize/_lanes.py``);
 * baselines :func:`hs` and :func:`ochs`; force QP :func:`optimize.force.force_command`
   and margin LP :func:`optimize.force.margin_force_command`;
+* :func:`forces_infeasible`: whether a problem's desired contact modes provably admit
+  no action with every engaging and sticking score positive (the bound
+  :func:`optimize.force.force_margin_bound`, kept in :class:`ActionProblem`; status
+  ``RESULTS.forces_infeasible``, and :func:`search` skips the solves);
 * trajectories (issue #6): :func:`make_trajectory`, :func:`refine_actions`,
   :func:`refine_plan` and their ``_batch`` forms (docs/trajectory.md).
 """
@@ -36,6 +40,7 @@ from ._solve import solve as solve
 from .baselines import hs as hs
 from .baselines import ochs as ochs
 from .goal import ActionProblem as ActionProblem
+from .goal import forces_infeasible as forces_infeasible
 from .goal import goal_inclusion as goal_inclusion
 from .goal import make_problem as make_problem
 from .search import search as search

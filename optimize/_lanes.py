@@ -75,6 +75,7 @@ def solve_lanes(
     segment: int = 5,
     min_width: int = 16,
     progress: bool = False,
+    skip: Any = None,
 ) -> SolveState:
     """Final :class:`SolveState` of every lane (leaves stacked on axis 0, lane order).
 
@@ -88,10 +89,15 @@ def solve_lanes(
       segment: steps between refills (the host reads the finished flags after each).
       min_width: the smallest width the pool shrinks to as it drains.
       progress: a tqdm bar of finished lanes on stderr.
+      skip: optional ``(L,)`` bool (host): lanes never stepped, left at their
+        initial state and marked done.
     """
     lane_problem = jnp.asarray(lane_problem, jnp.int32)
     count = int(lane_problem.shape[0])
     states = _init_lanes(problems, lane_problem, starts, weights, solver)
+    if skip is not None and np.any(skip):
+        # Marked done in the pool too, so a skipped lane used as a filler slot stays a no-op.
+        states = states._replace(done=states.done | jnp.asarray(skip))
     done = np.array(_finished(states, solver))  # a writable copy
     waiting = [int(i) for i in np.flatnonzero(~done)]
     width = max(1, min(width, len(waiting))) if waiting else 0

@@ -46,7 +46,7 @@ from ._objective import (
     objective_from_terms,
     terms_at,
 )
-from .goal import ActionProblem, goal_inclusion, rank_tolerance
+from .goal import ActionProblem, forces_infeasible, goal_inclusion, rank_tolerance
 
 
 class RESULTS:
@@ -63,6 +63,13 @@ class RESULTS:
     """``G v = b_G`` contradicts ``N v = 0``: no motion satisfies both."""
     goal_unrealizable = 4
     """The goal is consistent, but no actuated velocity command can realize it."""
+    forces_infeasible = 5
+    """No action has every score positive, provably: no force command, for any
+    velocity command, keeps every active contact's normal force above ``n_min`` and
+    every sticking contact inside its friction cone
+    (:func:`optimize.goal.forces_infeasible`). The desired contact modes cannot all be
+    kept; the best action is returned and :attr:`Solution.negative` names its
+    non-positive scores."""
 
 
 def all_positive_status(status: Array) -> Array:
@@ -77,6 +84,10 @@ MESSAGES = {
     RESULTS.scores_negative: "scores_negative: no action with every score positive was found",
     RESULTS.goal_infeasible: "goal_infeasible: G v = b_G contradicts the contact constraints N v = 0",
     RESULTS.goal_unrealizable: "goal_unrealizable: no velocity command on the actuated coordinates realizes the goal",
+    RESULTS.forces_infeasible: (
+        "forces_infeasible: no action keeps every contact engaged (normal force above the minimum) "
+        "and every sticking contact inside its friction cone"
+    ),
 }
 
 # Loss of points the barrier phase never accepts (finite, so line searches can compare).
@@ -133,7 +144,8 @@ class Solution(NamedTuple):
     status: Int[Array, ""]
     """A :class:`RESULTS` code."""
     negative: Bool[Array, " k"]
-    """Barrier arguments still non-positive: ``[crash, engage - n_min (l), stick (l), slide (l)]``."""
+    """Barrier arguments still non-positive: ``[crash, engage - n_min (l), stick (l), slide (l)]``
+    (:func:`negative_groups` splits it)."""
     goal_included: Bool[Array, ""]
     """Goal inclusion holds for ``action`` (rank test and residual)."""
     goal_rank_gap: Int[Array, ""]
@@ -216,7 +228,7 @@ def make_solver(
         lowers the loss, else retried at half the scale on the next step (a
         backtracking search spread over steps, one evaluation each).
       feasibility_steps: a solve still in the feasibility phase after this many
-        steps stops there (status ``scores_negative``); ``None``: ``max_steps``.
+        steps stops there (status ``scores_negative``, or ``forces_infeasible``); ``None``: ``max_steps``.
         Starts that reach every score positive do so early (on the benchmark's
         problems, within 40 steps for all but a few in a thousand), while the others
         would spend every remaining step on a penalty that no longer reaches zero.
@@ -408,6 +420,26 @@ def _raise_if_failed(status: np.ndarray) -> None:
         raise RuntimeError(f"optimize.solve failed: {MESSAGES[failed[0]]}")
 
 
+class NegativeGroups(NamedTuple):
+    """:attr:`Solution.negative` split by score (the layout :func:`finish` writes)."""
+
+    crash: Bool[Array, "..."]
+    engage: Bool[Array, "... l"]
+    stick: Bool[Array, "... l"]
+    slide: Bool[Array, "... l"]
+
+
+def negative_groups(negative: Bool[Array, "... k"], contacts: int) -> NegativeGroups:
+    """Split ``negative`` (``[crash, engage - n_min (l), stick (l), slide (l)]``, leading
+    axes kept) into its four groups; ``contacts`` is ``l``."""
+    return NegativeGroups(
+        crash=negative[..., 0],
+        engage=negative[..., 1 : 1 + contacts],
+        stick=negative[..., 1 + contacts : 1 + 2 * contacts],
+        slide=negative[..., 1 + 2 * contacts :],
+    )
+
+
 def finish(params: ActionParams, problem: ActionProblem, weights: Weights, steps: Array, converged: Array) -> Solution:
     """Exact scores, goal check, active constraints and status of ``params``."""
     system = problem.system
@@ -425,6 +457,9 @@ def finish(params: ActionParams, problem: ActionProblem, weights: Weights, steps
     goal_bad = problem.goal_residual > rank_tolerance(dtype)
     status = jnp.where(converged, RESULTS.successful, RESULTS.max_steps_reached)
     status = jnp.where(all_positive & included, status, RESULTS.scores_negative)
+    # Not all positive, and provably none can be: say why (the certificate is the
+    # problem's, optimize.goal.forces_infeasible).
+    status = jnp.where((status == RESULTS.scores_negative) & forces_infeasible(problem), RESULTS.forces_infeasible, status)
     status = jnp.where(problem.goal_realizable, status, RESULTS.goal_unrealizable)
     status = jnp.where(goal_bad, RESULTS.goal_infeasible, status).astype(jnp.int32)
     limit = problem.force_limit

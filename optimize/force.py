@@ -187,19 +187,21 @@ def _cone_directions(d: int, friction_facets: int, dtype: jnp.dtype) -> tuple[Ar
     raise ValueError(f"system.jacobian: expected d = 2 or 3 rows per contact, got d = {d}")
 
 
-def force_constraints(
-    system: ContactSystem,
-    action: Action,
-    min_normal_force: ArrayLike = 1.0,
-    friction_facets: int = 8,
-    max_force: ArrayLike | None = None,
-) -> ForceConstraints:
-    """The QP's constraints as rows ``rows @ b_D <= bound`` (see the module docstring)."""
+def _contact_rows(
+    system: ContactSystem, lambda_0: Array, gain: Array, min_normal_force: ArrayLike, friction_facets: int, inscribed: bool
+) -> tuple[list[Array], list[Array], list[Array], list[Array]]:
+    """Rows ``rows @ x <= bound`` of eqs. (5)-(6) for contact forces ``lambda_0 + gain x``.
+
+    Returns lists (normal rows, cone rows) of rows, bounds, which apply, and each
+    row's margin weight (``lambda_n - n_min`` has weight 1; a cone facet's slack is
+    ``sqrt(1 + mu^2)`` times the sticking score it bounds). ``inscribed``: the spatial
+    pyramid inside the circular cone (conservative: what the QPs use); else the one
+    around it (every force inside the cone meets it: a relaxation, for
+    :func:`force_margin_bound`). Planar cones are exact either way.
+    """
     l, d, _ = system.jacobian.shape
-    n_af = action.D.shape[0]
     dtype = system.jacobian.dtype
-    response = force_response(system, action)
-    lambda_0, gain = response.lambda_0, response.gain
+    n_x = gain.shape[-1]
     min_normal = jnp.broadcast_to(jnp.asarray(min_normal_force, dtype), (l,))
 
     # eq. (5) with a margin: -lambda_n <= -n_min.
@@ -209,6 +211,7 @@ def force_constraints(
 
     # eq. (6), polyhedral: dir . lambda_t - mu c lambda_n <= 0.
     directions, factor = _cone_directions(d, friction_facets, dtype)
+    factor = factor if inscribed else 1.0
     k = directions.shape[0]
     mu = (factor * system.mu)[:, None, None]
     tangential_gain = jnp.einsum("kt,lta->lka", directions, gain[:, 1:, :])
@@ -218,11 +221,28 @@ def force_constraints(
     sticking = jnp.logical_and(system.active, ~system.sliding)
     cone_used = jnp.broadcast_to(sticking[:, None], (l, k))
 
-    rows = [normal_rows, cone_rows.reshape(l * k, n_af)]
+    rows = [normal_rows, cone_rows.reshape(l * k, n_x)]
     bounds = [normal_bound, cone_bound.reshape(l * k)]
     used = [normal_used, cone_used.reshape(l * k)]
     weights = [jnp.ones(l, dtype), jnp.repeat(jnp.sqrt(1.0 + system.mu**2), k)]
-    is_budget = [jnp.zeros(l, bool), jnp.zeros(l * k, bool)]
+    return rows, bounds, used, weights
+
+
+def force_constraints(
+    system: ContactSystem,
+    action: Action,
+    min_normal_force: ArrayLike = 1.0,
+    friction_facets: int = 8,
+    max_force: ArrayLike | None = None,
+) -> ForceConstraints:
+    """The QP's constraints as rows ``rows @ b_D <= bound`` (see the module docstring)."""
+    n_af = action.D.shape[0]
+    dtype = system.jacobian.dtype
+    response = force_response(system, action)
+    rows, bounds, used, weights = _contact_rows(
+        system, response.lambda_0, response.gain, min_normal_force, friction_facets, inscribed=True
+    )
+    is_budget = [jnp.zeros(row.shape[0], bool) for row in rows]
     if max_force is not None:
         budget = jnp.broadcast_to(jnp.asarray(max_force, dtype), (n_af,))
         eye = jnp.eye(n_af, dtype=dtype)
@@ -474,6 +494,55 @@ def force_command(
     )
 
 
+def _margin_at(rows: Array, bound: Array, used: Array, weight: Array, cap: Array, x: Array) -> Array:
+    """``min`` over the scored rows of ``(bound - rows @ x) / weight``, at most ``cap``."""
+    slack = bound - rows @ x
+    scored = used & (weight > 0)
+    per_row = jnp.where(scored, slack / jnp.where(scored, weight, 1.0), jnp.inf)
+    return jnp.minimum(jnp.min(per_row), cap)
+
+
+def _max_margin(
+    rows: Array, bound: Array, used: Array, weight: Array, cap: Array, proximal_steps: int = 0
+) -> tuple[Array, Array]:
+    """``x`` maximizing :func:`_margin_at`: the LP ``max t`` s.t. ``rows x + weight t <= bound``,
+    ``t <= cap``, by qpax with a tiny ``|x|^2 + t^2`` regularization (``t`` optimal to
+    about 1e-6 of the data scale where the solution is O(1) in those units). Each row
+    is scaled to unit norm and the data by one scale (as :func:`force_command` does),
+    which changes neither the feasible set nor the maximizer.
+
+    The regularization lowers ``t`` by about ``reg |x*|^2``. ``proximal_steps`` more
+    solves, each regularized about the previous solution (``|x - x_k|^2``: proximal
+    point iterations), remove that bias (measured: 3e-4 of a spatial problem's
+    margin of -0.054 with none; the certificate needs it, :func:`force_margin_bound`).
+    Returns ``(x, solved)``; a non-finite solution comes back as 0, ``solved`` false."""
+    dtype = rows.dtype
+    n_x = rows.shape[1]
+    augmented = jnp.concatenate([rows, weight[:, None]], axis=1)
+    augmented = jnp.concatenate([augmented, jnp.zeros((1, n_x + 1), dtype).at[0, n_x].set(1.0)], axis=0)
+    right = jnp.concatenate([bound, cap[None]])
+    unit_rows, scaled_bound, scale = _normalize(augmented, right, jnp.concatenate([used, jnp.ones(1, bool)]))
+    reg = _PHASE1_REGULARIZATION
+    linear = jnp.zeros(n_x + 1, dtype).at[n_x].set(-1.0)
+    x = jnp.zeros(n_x + 1, dtype)
+    solved = jnp.ones((), bool)
+    for _ in range(1 + proximal_steps):
+        # min reg/2 |x - x_k|^2 - t  (x_k = 0 first)
+        x_next, _ = _qp(reg * jnp.eye(n_x + 1, dtype=dtype), linear - reg * x, unit_rows, scaled_bound)
+        finite = jnp.all(jnp.isfinite(x_next))
+        solved = solved & finite
+        x = jnp.where(finite, x_next, x)
+    return scale * jnp.where(solved, x, 0.0)[:n_x], solved
+
+
+def _default_margin_cap(system: ContactSystem, min_normal_force: ArrayLike) -> Array:
+    """``1 + |F| + max n_min``: the objective's force scale, the margin LPs' cap on ``t``."""
+    l = system.jacobian.shape[0]
+    dtype = system.jacobian.dtype
+    min_normal = jnp.max(jnp.broadcast_to(jnp.asarray(min_normal_force, dtype), (l,)))
+    return 1.0 + _linalg.safe_norm(system.external_force) + min_normal
+
+
 class ForceMargin(NamedTuple):
     """Result of :func:`margin_force_command` (a pytree; ``jax.vmap`` stacks every field)."""
 
@@ -538,7 +607,6 @@ def margin_force_command(
       >>> bool(best.margin > 0), bool(best.in_equilibrium)
       (True, True)
     """
-    l = system.jacobian.shape[0]
     n_af = action.D.shape[0]
     dtype = system.jacobian.dtype
     constraints = force_constraints(system, action, min_normal_force, friction_facets, max_force)
@@ -546,40 +614,95 @@ def margin_force_command(
     response = constraints.response
     weight = constraints.margin_weight
     if max_margin is None:
-        min_normal = jnp.max(jnp.broadcast_to(jnp.asarray(min_normal_force, dtype), (l,)))
-        max_margin = 1.0 + _linalg.safe_norm(system.external_force) + min_normal
+        max_margin = _default_margin_cap(system, min_normal_force)
     cap = jnp.asarray(max_margin, dtype)
-
-    def margin_at(b_D: Array) -> Array:
-        slack = bound - rows @ b_D
-        scored = used & (weight > 0)
-        per_row = jnp.where(scored, slack / jnp.where(scored, weight, 1.0), jnp.inf)
-        return jnp.minimum(jnp.min(per_row), cap)
 
     offset, basis = response.equilibrium_offset, response.equilibrium_basis
     if n_af == 0:
         b_D = jnp.zeros((0,), dtype)
     else:
-        # Over (w, t): rows (b_p + Z w) + weight t <= bound, t <= cap. Each row is scaled
-        # to unit norm and the data by one scale (as force_command does), which changes
-        # neither the feasible set nor the maximizer.
-        augmented = jnp.concatenate([rows @ basis, weight[:, None]], axis=1)
-        augmented = jnp.concatenate([augmented, jnp.zeros((1, n_af + 1), dtype).at[0, n_af].set(1.0)], axis=0)
-        right = jnp.concatenate([bound - rows @ offset, cap[None]])
-        unit_rows, scaled_bound, scale = _normalize(augmented, right, jnp.concatenate([used, jnp.ones(1, bool)]))
-        reg = _PHASE1_REGULARIZATION
-        x, _ = _qp(
-            reg * jnp.eye(n_af + 1, dtype=dtype), jnp.zeros(n_af + 1, dtype).at[n_af].set(-1.0), unit_rows, scaled_bound
-        )
-        x = jnp.where(jnp.all(jnp.isfinite(x)), x, 0.0)
-        b_D = offset + basis @ (scale * x[:n_af])
+        b_D = offset + basis @ _max_margin(rows @ basis, bound - rows @ offset, used, weight, cap)[0]
         if max_force is not None:  # interior point rounding: never past the budget
             budget = jnp.broadcast_to(jnp.asarray(max_force, dtype), (n_af,))
             b_D = jnp.clip(b_D, -budget, budget)
 
     return ForceMargin(
         b_D=b_D,
-        margin=margin_at(b_D),
+        margin=_margin_at(rows, bound, used, weight, cap, b_D),
         in_equilibrium=_in_equilibrium(system, action, b_D),
         contact_force=response.lambda_0 + response.gain @ b_D,
     )
+
+
+# Proximal re-solves of the bound's LP (_max_margin): its regularization's bias is
+# what decides a certificate near 0.
+_BOUND_PROXIMAL_STEPS = 2
+
+
+@functools.partial(jax.jit, static_argnames=("friction_facets",))
+def force_margin_bound(
+    system: ContactSystem,
+    particular: Float[Array, " k"],
+    null_projector: Float[Array, "k k"],
+    min_normal_force: ArrayLike = 0.0,
+    friction_facets: int = 16,
+    max_margin: ArrayLike | None = None,
+) -> Float[Array, ""]:
+    """An upper bound of ``min(lambda_n,i - n_min, S_stick,i)`` over every action.
+
+    Whatever the action, its least-norm forces are ``x_0 + P_{:,a} y`` for some
+    ``y`` in the actuated space (:mod:`optimize._equilibrium`: ``x_0``, ``P`` are
+    ``particular``, ``null_projector`` of the system-only equalities, eqs. 7-8). So
+    the largest smallest engaging / sticking margin any action can have is at most
+    that of the linear program::
+
+        maximize    t          over y and t
+        subject to  lambda_n,i - n_min >= t                   active contacts  (eq. 19)
+                    (mu lambda_n,i - u_k . lambda_t,i) / sqrt(1 + mu^2) >= t
+                                                              active sticking ones
+                    t <= max_margin,   lambda = lambda_0 + P_{lambda,a} y
+
+    with the friction pyramid *around* the circular cone (each facet touches it, so
+    every force inside the cone meets it: eq. 20's score is at most the facet's
+    slack) and no budget: a relaxation, whose optimum bounds the true one from above.
+    Planar cones are exact. A negative value is a certificate: no velocity command
+    and force command keeps every contact engaged by ``n_min`` and every sticking
+    contact strictly inside its cone; the desired contact modes cannot all be kept
+    (``optimize.RESULTS.forces_infeasible``). Where the solve fails it returns
+    ``max_margin`` (no certificate). Solved by qpax like
+    :func:`margin_force_command` (``t`` to about 1e-6 of the data scale; checked
+    against scipy's ``linprog`` in ``tests/test_force.py``). It holds where the
+    force equalities are consistent: the core's least-squares forces of an action
+    without equilibrium need not lie on that affine set.
+
+    Args:
+      system: one contact system with its desired modes (batch with ``jax.vmap``).
+      particular, null_projector: :func:`optimize._equilibrium.static_forces` of it.
+      min_normal_force: ``n_min``, scalar or per contact ``(l,)``.
+      friction_facets: facets of the spatial pyramid (static).
+      max_margin: cap on ``t`` (default ``1 + |F| + max n_min``).
+
+    Examples:
+      >>> import jaxscore
+      >>> from optimize._equilibrium import static_forces
+      >>> system, _ = jaxscore.builders.planar_block(alpha=0.0, p_x=0.0)
+      >>> x_0, projector, _ = static_forces(system)
+      >>> bool(force_margin_bound(system, x_0, projector, 1.0) > 0)
+      True
+    """
+    l, d, _ = system.jacobian.shape
+    dtype = system.jacobian.dtype
+    contacts = l * d
+    lambda_0 = particular[:contacts].reshape(l, d)
+    gain = null_projector[:contacts, contacts:].reshape(l, d, -1)  # lambda = lambda_0 + gain y
+    rows, bounds, used, weights = _contact_rows(system, lambda_0, gain, min_normal_force, friction_facets, inscribed=False)
+    rows, bound, used, weight = (jnp.concatenate(v, axis=0) for v in (rows, bounds, used, weights))
+    rows = jnp.where(used[:, None], rows, 0.0)
+    bound = jnp.where(used, bound, 1.0)
+    weight = jnp.where(used, weight, 0.0)
+    cap = jnp.asarray(_default_margin_cap(system, min_normal_force) if max_margin is None else max_margin, dtype)
+    if gain.shape[-1] == 0:  # nothing actuated: the forces are lambda_0
+        return _margin_at(rows, bound, used, weight, cap, jnp.zeros((0,), dtype))
+    y, solved = _max_margin(rows, bound, used, weight, cap, proximal_steps=_BOUND_PROXIMAL_STEPS)
+    # A failed solve bounds nothing: report the cap (no certificate).
+    return jnp.where(solved, _margin_at(rows, bound, used, weight, cap, y), cap)

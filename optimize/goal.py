@@ -34,6 +34,13 @@ from jaxscore import _linalg
 from jaxscore._nominal import natural_constraint
 from jaxscore._types import Action, ContactSystem, _pytree_dataclass, _static
 from ._equilibrium import static_forces
+from .force import force_margin_bound
+
+FORCE_BOUND_TOLERANCE = 1e-5
+"""Relative margin below which :func:`forces_infeasible` trusts the bound's sign:
+``force_margin_bound < -FORCE_BOUND_TOLERANCE * (1 + |F| + n_min)``. The LP's value
+agrees with scipy's ``linprog`` to about 1e-12 of that scale near 0
+(``tests/test_force.py``); the benchmark's certified problems lie below -1e-4."""
 
 
 def rank_tolerance(dtype: Any) -> float:
@@ -90,12 +97,30 @@ class ActionProblem:
     """``I - A_0^+ A_0``, the projector onto their null space."""
     force_cutoff: Float[Array, ""]
     """Singular-value cutoff of the per-action force solve (absolute)."""
+    force_margin_bound: Float[Array, ""]
+    """Upper bound of every action's smallest margin ``min(lambda_n,i - n_min,
+    S_stick,i)`` (:func:`optimize.force.force_margin_bound`); below
+    ``-FORCE_BOUND_TOLERANCE`` times the force scale, no action keeps every contact
+    engaged and sticking (:func:`forces_infeasible`)."""
     n_av: int = _static()
     """Number of velocity-controlled directions (static)."""
 
     @property
     def n_af(self) -> int:
         return self.system.n_actuated - self.n_av
+
+
+def force_scale(problem: ActionProblem) -> Array:
+    """``1 + |F| + n_min``: the force unit of the objective and of the margin LPs
+    (leading axes of a batch of problems are kept)."""
+    return 1.0 + _linalg.safe_norm(problem.system.external_force) + problem.min_normal_force
+
+
+def forces_infeasible(problem: ActionProblem) -> Bool[Array, ""]:
+    """Whether no action keeps every active contact's ``lambda_n`` above ``n_min`` and
+    every sticking contact inside its cone: the certificate of
+    :attr:`ActionProblem.force_margin_bound` (status ``forces_infeasible``)."""
+    return problem.force_margin_bound < -FORCE_BOUND_TOLERANCE * force_scale(problem)
 
 
 def _rank(matrix: Array) -> Array:
@@ -228,12 +253,15 @@ def make_problem(
                 f"n_av: too large; at most {most} = n_av_min {needed} + n_a {n_a} - compatible {compatible} "
                 f"velocity-controlled directions keep the goal, got {n_av}"
             )
+    min_normal_force = jnp.asarray(min_normal_force, dtype)
+    bound = force_margin_bound(system, space["force_particular"], space["force_null_projector"], min_normal_force)
     return ActionProblem(
         system=system,
         goal_matrix=G,
         goal_rhs=b_G,
         force_limit=jnp.asarray(force_limit, dtype),
-        min_normal_force=jnp.asarray(min_normal_force, dtype),
+        min_normal_force=min_normal_force,
+        force_margin_bound=bound,
         n_av=n_av,
         **space,
     )

@@ -63,11 +63,23 @@ from jaxscore._scores import crash_score
 from ._frames import ActionParams, _force_parameter, block_mask, cayley, params_from_action, params_to_action, random_params
 from ._objective import Weights, crash_surrogate
 from ._lanes import _take, solve_lanes
-from ._solve import RESULTS, Solution, Solver, _finite, _optax_promotion, all_positive_status, default_solver, finish, solution_of, solve
+from ._solve import (
+    RESULTS,
+    Solution,
+    Solver,
+    _finite,
+    _optax_promotion,
+    all_positive_status,
+    default_solver,
+    finish,
+    negative_groups,
+    solution_of,
+    solve,
+)
 from .baselines import ochs
 from ._velocity import slide_scores
 from .force import margin_force_command
-from .goal import ActionProblem
+from .goal import ActionProblem, forces_infeasible
 
 
 def _budget(problem: ActionProblem) -> Array:
@@ -304,6 +316,11 @@ def _merit(solution: Solution, problem: ActionProblem, weights: Weights, infeasi
     return jnp.where(ok, finite, fallback)
 
 
+def _best_by_merit(solutions: Solution, problem: ActionProblem, weights: Weights, infeasible_rank: str) -> Solution:
+    """The candidate (axis 0) of highest :func:`_merit`, the first of equals."""
+    return _take(solutions, jnp.argmax(_merit(solutions, problem, weights, infeasible_rank)))
+
+
 RETRY_RESTARTS = 16
 """Default ``retry_restarts``: random starts of the second round (:func:`_retried`)."""
 RETRY_ASCENT_STEPS = 100
@@ -325,10 +342,9 @@ def _needs_retry(problem: ActionProblem, best: Solution) -> Array:
     every engaging and sticking barrier argument positive, ``S_crash`` or some
     ``S_slide`` not. Forces exist for the contacts; the velocity command is what the
     first round did not find, and the ascent climbs exactly those scores."""
-    contacts = problem.system.active.shape[-1]
-    negative = best.negative  # [crash, engage - n_min (l), stick (l), slide (l)]
-    force = jnp.any(negative[1 : 1 + 2 * contacts])
-    velocity = negative[0] | jnp.any(negative[1 + 2 * contacts :])
+    negative = negative_groups(best.negative, problem.system.active.shape[-1])
+    force = jnp.any(negative.engage) | jnp.any(negative.stick)
+    velocity = negative.crash | jnp.any(negative.slide)
     return (best.status == RESULTS.scores_negative) & velocity & ~force
 
 
@@ -342,7 +358,7 @@ def _retry_starts(problem: ActionProblem, key: Array, restarts: int, ascent_step
 def _better(problem: ActionProblem, first: Solution, second: Solution, weights: Weights, infeasible_rank: str) -> Solution:
     """The better of two solutions by the search's ranking (``first`` on ties)."""
     both = jax.tree.map(lambda a, b: jnp.stack([a, b]), first, second)
-    return _take(both, jnp.argmax(_merit(both, problem, weights, infeasible_rank)))
+    return _best_by_merit(both, problem, weights, infeasible_rank)
 
 
 def _retried(
@@ -372,6 +388,30 @@ def _retried(
     return jax.lax.cond(_needs_retry(problem, best), second_round, lambda: best)
 
 
+def _unsolved(problem: ActionProblem, starts: ActionParams, weights: Weights) -> Solution:
+    """The starts themselves as solutions (no step; :func:`finish` of each)."""
+    zero, no = jnp.zeros((), jnp.int32), jnp.zeros((), bool)
+    return jax.vmap(lambda p: finish(p, problem, weights, zero, no))(starts)
+
+
+def _solutions(problem: ActionProblem, starts: ActionParams, weights: Weights, solver: Solver, skip_forces_infeasible: bool) -> Solution:
+    """The solve of every start; with ``skip_forces_infeasible``, where the problem's
+    forces are certified infeasible, the starts unsolved instead (a ``lax.cond``:
+    under ``vmap`` it becomes a select and every problem pays the solves).
+
+    Why: no solve can make every score positive there, and the ranking of such
+    candidates (``infeasible_rank``) gains little from the solves, which push a
+    feasibility penalty that cannot reach 0. On the benchmark 741 of 1000 planar and 802 of
+    1000 spatial problems are certified (docs/optimize.md, "Certified infeasible forces")."""
+
+    def solved() -> Solution:
+        return jax.vmap(lambda p: solve(problem, p, weights, solver))(starts)
+
+    if not skip_forces_infeasible:
+        return solved()
+    return jax.lax.cond(forces_infeasible(problem), lambda: _unsolved(problem, starts, weights), solved)
+
+
 def search(
     problem: ActionProblem,
     key: Array,
@@ -384,6 +424,7 @@ def search(
     ascent_steps: int = 0,
     retry_restarts: int = RETRY_RESTARTS,
     retry_ascent_steps: int = RETRY_ASCENT_STEPS,
+    skip_forces_infeasible: bool = True,
 ) -> Solution:
     """Best of ``restarts`` solves of one problem (jittable, vmappable; ``restarts`` static).
 
@@ -396,6 +437,10 @@ def search(
     ``retry_restarts``, ``retry_ascent_steps`` (static; ``retry_restarts=0``: off): the
     second round of a problem that fails on its velocity scores alone (:func:`_retried`).
     Under ``vmap`` every problem pays that round: use :func:`search_batch` for batches.
+    ``skip_forces_infeasible`` (static, default on): where the problem's forces are
+    certified infeasible (:func:`optimize.goal.forces_infeasible`: no action can have
+    every score positive), skip the solves and rank the starts themselves
+    (:func:`_solutions`); status ``forces_infeasible`` either way.
 
     Examples:
       >>> import jax, jax.numpy as jnp, jaxscore
@@ -411,7 +456,7 @@ def search(
     _check_counts(ascent_steps, retry_restarts, retry_ascent_steps)
     solver = default_solver() if solver is None else solver
     starts = initial_params(problem, key, restarts, from_ochs, ascent_steps)
-    solutions = jax.vmap(lambda p: solve(problem, p, weights, solver))(starts)
+    solutions = _solutions(problem, starts, weights, solver, skip_forces_infeasible)
     best = best_of(problem, starts, solutions, weights, from_ochs, infeasible_rank, rescore=rescore)
     if retry_restarts > 0 and problem.n_av > 0:
         best = _retried(problem, key, best, weights, solver, infeasible_rank, rescore, retry_restarts, retry_ascent_steps)
@@ -437,11 +482,12 @@ def best_of(
         zero = jnp.zeros((), jnp.int32)
         extra.append(jax.tree.map(lambda x: x[None], finish(first, problem, weights, zero, jnp.zeros((), bool))))
     solutions = jax.tree.map(lambda *xs: jnp.concatenate(xs, axis=0), solutions, *extra)
-    best = jnp.argmax(_merit(solutions, problem, weights, infeasible_rank))
-    return jax.tree.map(lambda x: x[best], solutions)
+    return _best_by_merit(solutions, problem, weights, infeasible_rank)
 
 
-@functools.partial(jax.jit, static_argnames=("restarts", "solver", "from_ochs", "infeasible_rank", "rescore", "ascent_steps"))
+@functools.partial(
+    jax.jit, static_argnames=("restarts", "solver", "from_ochs", "infeasible_rank", "rescore", "ascent_steps", "skip_forces_infeasible")
+)
 def _search_chunk(
     problems: ActionProblem,
     keys: Array,
@@ -452,21 +498,35 @@ def _search_chunk(
     infeasible_rank: str,
     rescore: bool,
     ascent_steps: int = 0,
+    skip_forces_infeasible: bool = True,
 ) -> Solution:
     def one(problem: ActionProblem, key: Array) -> Solution:
         # No second round here: under vmap every problem would pay it; search_batch
         # retries the few that need it afterwards (_retried_batch).
-        return search(problem, key, restarts, weights, solver, from_ochs, infeasible_rank, rescore, ascent_steps, retry_restarts=0)
+        return search(
+            problem, key, restarts, weights, solver, from_ochs, infeasible_rank, rescore, ascent_steps,
+            retry_restarts=0, skip_forces_infeasible=skip_forces_infeasible,
+        )
 
     return jax.vmap(one)(problems, keys)
 
 
 @functools.lru_cache(maxsize=None)
 def _search_one(
-    restarts: int, weights: Weights, solver: Solver, from_ochs: bool, infeasible_rank: str, rescore: bool, ascent_steps: int = 0
+    restarts: int,
+    weights: Weights,
+    solver: Solver,
+    from_ochs: bool,
+    infeasible_rank: str,
+    rescore: bool,
+    ascent_steps: int = 0,
+    skip_forces_infeasible: bool = True,
 ) -> Any:
     # One callable per configuration: sharded_map caches its compiled program per callable.
-    return lambda problem, key: search(problem, key, restarts, weights, solver, from_ochs, infeasible_rank, rescore, ascent_steps, retry_restarts=0)
+    return lambda problem, key: search(
+        problem, key, restarts, weights, solver, from_ochs, infeasible_rank, rescore, ascent_steps,
+        retry_restarts=0, skip_forces_infeasible=skip_forces_infeasible,
+    )
 
 
 @functools.partial(jax.jit, static_argnames=("restarts", "from_ochs"))
@@ -589,16 +649,25 @@ def _search_lanes(
     rescore: bool,
     size: int,
     progress: bool,
+    skip_forces_infeasible: bool = True,
 ) -> Solution:
     """Best per problem of ``starts`` (``(count, restarts)``) by the ``"lanes"`` schedule,
-    ``size * restarts`` lanes stepped at once."""
+    ``size * restarts`` lanes stepped at once. With ``skip_forces_infeasible`` the
+    lanes of problems whose forces are certified infeasible are never stepped
+    (chosen on the host: they cost nothing but their start's scoring)."""
     count, restarts = jax.tree.leaves(starts)[0].shape[:2]
     lanes = jax.tree.map(lambda x: x.reshape((count * restarts,) + x.shape[2:]), starts)
     lane_problem = jnp.repeat(jnp.arange(count, dtype=jnp.int32), restarts)
-    states = solve_lanes(problems, lane_problem, lanes, weights, solver, width=size * restarts, progress=progress)
+    skip = np.repeat(np.asarray(_batch_forces_infeasible(problems)), restarts) if skip_forces_infeasible else None
+    states = solve_lanes(problems, lane_problem, lanes, weights, solver, width=size * restarts, progress=progress, skip=skip)
     solutions = _lane_solutions(problems, lane_problem, states, weights)
     rescored = _rescored_lanes(problems, restarts, solutions, weights) if rescore else None
     return _best_of_lanes(problems, starts, solutions, rescored, weights, from_ochs, infeasible_rank)
+
+
+@jax.jit
+def _batch_forces_infeasible(problems: ActionProblem) -> Array:
+    return jax.vmap(forces_infeasible)(problems)
 
 
 @jax.jit
@@ -637,7 +706,8 @@ def _retried_batch(
     index = jnp.asarray(_padded_rows(wanted))
     subset = _take(problems, index)
     starts = _batch_retry_starts(subset, keys[index], restarts, ascent_steps)
-    again = _search_lanes(subset, starts, weights, solver, False, infeasible_rank, rescore, min(size, int(index.size)), False)
+    # No problem here is certified (its forces work): nothing to skip.
+    again = _search_lanes(subset, starts, weights, solver, False, infeasible_rank, rescore, min(size, int(index.size)), False, False)
     better = _batch_better(subset, _take(best, index), again, weights, infeasible_rank)
     return jax.tree.map(lambda x, b: x.at[index].set(b), best, better)
 
@@ -661,6 +731,7 @@ def search_batch(
     ascent_steps: int = 0,
     retry_restarts: int = RETRY_RESTARTS,
     retry_ascent_steps: int = RETRY_ASCENT_STEPS,
+    skip_forces_infeasible: bool = True,
 ) -> Solution:
     """:func:`search` over a batch of problems (leaves stacked on axis 0).
 
@@ -690,6 +761,10 @@ def search_batch(
     those are solved again, in one lane pool (:func:`_retried_batch`; both
     schedules, ``mesh`` or not).
 
+    ``skip_forces_infeasible``: as in :func:`search`; the lanes schedule never steps
+    the lanes of a certified problem (chosen on the host), the chunks schedule pays
+    their solves under ``vmap`` and discards them.
+
     ``progress`` shows a tqdm bar on stderr (default: when more than ``chunk_size``
     problems).
 
@@ -711,9 +786,14 @@ def search_batch(
         starts = _batch_starts(problems, keys, restarts, from_ochs)
         if ascent_steps > 0:
             starts = _ascended_lanes(problems, starts, from_ochs, ascent_steps)
-        best = _search_lanes(problems, starts, weights, solver, from_ochs, infeasible_rank, rescore, size, progress)
+        best = _search_lanes(
+            problems, starts, weights, solver, from_ochs, infeasible_rank, rescore, size, progress, skip_forces_infeasible
+        )
     else:
-        best = _search_chunks(problems, keys, weights, restarts, solver, from_ochs, infeasible_rank, rescore, ascent_steps, size, progress, mesh)
+        best = _search_chunks(
+            problems, keys, weights, restarts, solver, from_ochs, infeasible_rank, rescore, ascent_steps, size, progress,
+            mesh, skip_forces_infeasible,
+        )
     if retry_restarts > 0 and problems.n_av > 0:
         best = _retried_batch(problems, keys, best, weights, solver, infeasible_rank, rescore, retry_restarts, retry_ascent_steps, size)
     return best
@@ -732,6 +812,7 @@ def _search_chunks(
     size: int,
     progress: bool,
     mesh: Any,
+    skip_forces_infeasible: bool = True,
 ) -> Solution:
     """The ``"chunks"`` schedule of :func:`search_batch` (first round only)."""
     count = int(jax.tree.leaves(problems)[0].shape[0])
@@ -745,9 +826,12 @@ def _search_chunks(
         index = np.minimum(np.arange(start, start + size), count - 1)
         chunk = jax.tree.map(lambda x: x[index], problems)
         if mesh is None:
-            result = _search_chunk(chunk, keys[index], weights, restarts, solver, from_ochs, infeasible_rank, rescore, ascent_steps)
+            result = _search_chunk(
+                chunk, keys[index], weights, restarts, solver, from_ochs, infeasible_rank, rescore, ascent_steps,
+                skip_forces_infeasible,
+            )
         else:
-            one = _search_one(restarts, weights, solver, from_ochs, infeasible_rank, rescore, ascent_steps)
+            one = _search_one(restarts, weights, solver, from_ochs, infeasible_rank, rescore, ascent_steps, skip_forces_infeasible)
             result = sharded_map(one, chunk, keys[index], mesh=mesh)
         take = min(size, count - start)
         outputs.append(jax.tree.map(lambda x: x[:take], result))

@@ -130,10 +130,12 @@ def test_degenerate_start_sigma_min_zero_and_statuses():
     assert float(solutions.scores.crash[0]) > 0.4
     assert all(np.all(np.isfinite(np.asarray(x))) for x in jax.tree.leaves(solutions.params))
 
-    # Budget 1 N but 100 N required on every contact: no action works; names the scores.
+    # 100 N required on every contact: no action works (the force certificate says
+    # so, whatever the budget: optimize.force.force_margin_bound); names the scores.
     hopeless = block_problem(force_limit=1.0, min_normal_force=100.0)
+    assert float(hopeless.force_margin_bound) < 0
     out = solve_restarts(hopeless, random_starts(hopeless, jax.random.key(2)), WEIGHTS)
-    assert np.all(np.asarray(out.status) == RESULTS.scores_negative)
+    assert np.all(np.asarray(out.status) == RESULTS.forces_infeasible)
     l = hopeless.system.n_contacts
     engage_negative = np.asarray(out.negative)[:, 1 : 1 + l]
     assert np.all(engage_negative.any(axis=1))
@@ -150,7 +152,7 @@ def test_throw_raises_on_failure():
     hopeless = block_problem(force_limit=1.0, min_normal_force=100.0)
     params = alpha_params(hopeless, 0.0, 0.5)
     solver = default_solver()._replace(max_steps=3)
-    with pytest.raises(Exception, match="scores_negative"):
+    with pytest.raises(Exception, match="forces_infeasible"):
         jax.block_until_ready(solve(hopeless, params, WEIGHTS, solver=solver, throw=True))
 
 
@@ -222,7 +224,8 @@ def test_search_without_a_feasible_action_ranks_by_the_weights_and_never_loses_t
     run = jax.jit(functools.partial(search, retry_restarts=0), static_argnames=("restarts", "infeasible_rank"))
     weighted = run(hopeless, jax.random.key(0), restarts=1, weights=WEIGHTS)
     fewest = run(hopeless, jax.random.key(0), restarts=1, weights=WEIGHTS, infeasible_rank="fewest_negative")
-    assert int(weighted.status) == RESULTS.scores_negative and int(fewest.status) == RESULTS.scores_negative
+    # Certified (optimize.force.force_margin_bound): the starts are ranked unsolved.
+    assert int(weighted.status) == RESULTS.forces_infeasible and int(fewest.status) == RESULTS.forces_infeasible
     baseline = jaxscore.crash_score(hopeless.system, ochs(hopeless).action)
     assert float(weighted.scores.crash) >= float(baseline) - 1e-12
     assert float(weighted.scores.crash) >= float(fewest.scores.crash) - 1e-12
@@ -287,10 +290,10 @@ def test_hopeless_start_stops_when_its_feasibility_penalty_stalls():
     params = alpha_params(hopeless, 0.0, 0.5)
     run = jax.jit(solve, static_argnames="solver")
     stalled = run(hopeless, params, WEIGHTS, solver=default_solver())
-    assert int(stalled.status) == RESULTS.scores_negative
+    assert int(stalled.status) == RESULTS.forces_infeasible  # solve() itself never skips
     assert 0 < int(stalled.steps) < default_solver().max_steps, int(stalled.steps)
     budget = run(hopeless, params, WEIGHTS, solver=make_solver("lbfgs", 100, linesearch_steps=0, feasibility_steps=7))
-    assert int(budget.steps) == 7 and int(budget.status) == RESULTS.scores_negative
+    assert int(budget.steps) == 7 and int(budget.status) == RESULTS.forces_infeasible
 
 
 def test_lane_pool_refills_and_drains_like_vmap_of_the_solve():
@@ -560,7 +563,7 @@ def test_retry_takes_the_problems_that_fail_on_velocity_alone_and_rescues_them()
     assert [bool(_needs_retry(p, b)) for p, b in zip(problems, bests)] == [True, False, False]
     assert int(bests[0].status) == RESULTS.scores_negative
     assert int(bests[1].status) in (RESULTS.successful, RESULTS.max_steps_reached)
-    assert int(bests[2].status) == RESULTS.scores_negative
+    assert int(bests[2].status) == RESULTS.forces_infeasible
 
     keys = jax.random.split(jax.random.key(3), 3)
     retry = jax.jit(lambda p, k, b: _retried(p, k, b, WEIGHTS, default_solver(), "weighted", True, restarts, steps))

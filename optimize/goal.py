@@ -254,7 +254,11 @@ def make_problem(
                 f"velocity-controlled directions keep the goal, got {n_av}"
             )
     min_normal_force = jnp.asarray(min_normal_force, dtype)
-    bound = force_margin_bound(system, space["force_particular"], space["force_null_projector"], min_normal_force)
+    # A certificate (its sign is what matters): no derivative, so that differentiating
+    # through make_problem (plan refinement) never pays for the LP's.
+    bound = force_margin_bound(
+        *jax.lax.stop_gradient((system, space["force_particular"], space["force_null_projector"], min_normal_force))
+    )
     return ActionProblem(
         system=system,
         goal_matrix=G,

@@ -62,6 +62,21 @@ def test_retry_restarts_option_reaches_the_search(capsys, monkeypatch, argv, exp
     assert out["status"] in ("successful", "max_steps_reached") and out["goal_included"]
 
 
+def test_certified_infeasible_forces_are_reported(capsys, tmp_path):
+    """A finger of friction 0.05 on the block that slides on a floor of friction 0.3:
+    no action keeps the finger sticking (the force certificate), and the JSON says so,
+    naming the failing scores."""
+    data = json.loads(EXAMPLE.read_text())
+    assert data["contacts"][2]["mode"] == "stick"  # the finger
+    data["contacts"][2]["mu"] = 0.05
+    path = tmp_path / "hopeless.json"
+    path.write_text(json.dumps(data))
+    assert main(["optimize", str(path), "--json", "--restarts", "2", "--weights", "crash=1"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["status"] == "forces_infeasible" and "non-positive: " in out["message"]
+    assert out["goal_included"]
+
+
 def test_table_output_bundled_block(capsys):
     assert main(["optimize", "--restarts", "4", "--weights", "crash=1"]) == 0
     out = capsys.readouterr().out

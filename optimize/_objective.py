@@ -49,6 +49,7 @@ from ._equilibrium import least_norm_contact_forces
 from ._frames import ActionParams, params_to_action
 from ._velocity import slide_scores
 from .goal import ActionProblem
+from .goal import force_scale as goal_force_scale
 
 # Feasibility-phase target: every barrier argument at least this (scaled) margin.
 FEASIBILITY_MARGIN = 1e-2
@@ -145,7 +146,7 @@ def score_terms(action: Action, problem: ActionProblem, temperature: Array) -> S
     engage, stick, slide = exact.engage, exact.stick, exact.slide
     args = jnp.concatenate([crash[None], engage - problem.min_normal_force, stick, slide])
     mask = jnp.concatenate([jnp.ones(1, bool), exact.engage_mask, exact.stick_mask, exact.slide_mask])
-    force_scale = jax.lax.stop_gradient(1.0 + _linalg.safe_norm(system.external_force) + problem.min_normal_force)
+    force_scale = jax.lax.stop_gradient(goal_force_scale(problem))
     return ScoreTerms(
         crash, engage, stick, slide, exact.engage_mask, exact.stick_mask, exact.slide_mask, args, mask, force_scale
     )

@@ -671,7 +671,7 @@ def force_margin_bound(
     (``optimize.RESULTS.forces_infeasible``). Where the solve fails it returns
     ``max_margin`` (no certificate). Solved by qpax like
     :func:`margin_force_command` (``t`` to about 1e-6 of the data scale; checked
-    against scipy's ``linprog`` in ``tests/test_force.py``). It holds where the
+    against scipy's ``linprog`` in ``tests/test_force_bound.py``). It holds where the
     force equalities are consistent: the core's least-squares forces of an action
     without equilibrium need not lie on that affine set.
 

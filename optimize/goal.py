@@ -40,7 +40,7 @@ FORCE_BOUND_TOLERANCE = 1e-5
 """Relative margin below which :func:`forces_infeasible` trusts the bound's sign:
 ``force_margin_bound < -FORCE_BOUND_TOLERANCE * (1 + |F| + n_min)``. The LP's value
 agrees with scipy's ``linprog`` to about 1e-12 of that scale near 0
-(``tests/test_force.py``); the benchmark's certified problems lie below -1e-4."""
+(``tests/test_force_bound.py``); the benchmark's certified problems lie below -1e-4."""
 
 
 def rank_tolerance(dtype: Any) -> float:
@@ -254,8 +254,7 @@ def make_problem(
                 f"velocity-controlled directions keep the goal, got {n_av}"
             )
     min_normal_force = jnp.asarray(min_normal_force, dtype)
-    # A certificate (its sign is what matters): no derivative, so that differentiating
-    # through make_problem (plan refinement) never pays for the LP's.
+    # A certificate: only its sign is used, so no derivative flows into it.
     bound = force_margin_bound(
         *jax.lax.stop_gradient((system, space["force_particular"], space["force_null_projector"], min_normal_force))
     )

@@ -220,3 +220,12 @@ def test_batch_lanes_skip_only_the_certified_problems(pair):
     steps_on, steps_off = np.asarray(on.steps), np.asarray(off.steps)
     assert np.all(steps_on[[0, 2]] == 0) and np.all(steps_off[[0, 2]] > 0)
     np.testing.assert_array_equal(steps_on[[1, 3]], steps_off[[1, 3]])
+
+
+def test_bound_rejects_too_few_spatial_facets():
+    """Bad input is a one-line error naming the argument (a pyramid needs >= 3 facets)."""
+    p = draw(4, 3, 1, fingers=(1,))[0]
+    problem = to_problem(p)
+    with pytest.raises(ValueError, match="friction_facets") as error:
+        force_margin_bound(problem.system, problem.force_particular, problem.force_null_projector, 0.1, friction_facets=2)
+    assert "\n" not in str(error.value)

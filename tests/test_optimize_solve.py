@@ -596,3 +596,30 @@ def test_padded_sizes_are_few_and_waste_little():
         assert count <= size and (size <= 8 or size <= 1.25 * count + 1e-9), (count, size)
     assert sizes == sorted(sizes) and len(set(sizes)) == 25  # 1, 2, 4, then four per doubling from 8 to 320
     np.testing.assert_array_equal(_padded_rows(np.array([5, 9, 11])), [5, 9, 11, 5])
+
+
+def test_search_batch_without_rescore_never_rescores_and_matches_the_single_search(monkeypatch):
+    """``rescore=False``: the lane schedule computes no re-scored candidate (the
+    functions that would are made to fail), and each problem's result is what
+    ``search(..., rescore=False)`` gives it alone (same key, same ranking)."""
+    import importlib
+
+    from optimize.search import search
+
+    search_module = importlib.import_module("optimize.search")
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("a re-scored candidate was computed with rescore=False")
+
+    monkeypatch.setattr(search_module, "_rescored_lanes", refuse)
+    monkeypatch.setattr(search_module, "_rescore_one", refuse)
+    problems = [block_problem(p_x=x) for x in (-0.2, 0.3)]
+    stacked = jax.tree.map(lambda *x: jnp.stack(x), *problems)
+    key = jax.random.key(5)
+    best = search_batch(stacked, key, restarts=RESTARTS, weights=WEIGHTS, rescore=False, retry_restarts=0)
+    alone = jax.jit(lambda p, k: search(p, k, RESTARTS, WEIGHTS, rescore=False, retry_restarts=0))
+    for index, (problem, problem_key) in enumerate(zip(problems, jax.random.split(key, len(problems)))):
+        single = alone(problem, problem_key)
+        assert int(best.status[index]) == int(single.status)
+        np.testing.assert_allclose(float(best.objective[index]), float(single.objective), rtol=1e-6)
+        np.testing.assert_allclose(float(best.scores.crash[index]), float(single.scores.crash), atol=1e-6)

@@ -40,7 +40,7 @@ def add_parser(subparsers: Any) -> None:
         "optimize", help="optimize an HFVC action (robustness scores) for a system and goal", description=__doc__.splitlines()[0]
     )
     parser.add_argument("file", nargs="?", help="JSON system with a \"goal\" (default: the planar block)")
-    parser.add_argument("--restarts", type=int, default=4, help="random restarts (besides the OCHS start; default 4)")
+    parser.add_argument("--restarts", type=int, default=4, help="restarts: the OCHS start and K - 1 random ones (default 4)")
     parser.add_argument("--weights", default=DEFAULT_WEIGHTS, help=f"objective weights, e.g. {DEFAULT_WEIGHTS}")
     parser.add_argument("--method", choices=("lbfgs", "adam"), default="lbfgs",
                         help="optimizer: lbfgs (default: 100 steps, no line search) or adam (50 steps, learning rate 0.1)")

@@ -15,7 +15,8 @@ scores positive, goal realized) before infeasible, then the highest objective ``
 report).
 
 When no restart reaches every score positive, the search still returns an action
-(status ``scores_negative``), ranked by ``infeasible_rank``:
+(status ``scores_negative``, or ``forces_infeasible`` where the problem is certified:
+:func:`optimize.goal.forces_infeasible`), ranked by ``infeasible_rank``:
 
 * ``"weighted"`` (default): the highest weighted sum of the exact scores (the
   weights say what matters; with ``w_crash`` dominant, the highest ``S_crash``);

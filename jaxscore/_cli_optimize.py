@@ -7,7 +7,7 @@ Input: the core JSON system format (:mod:`jaxscore.io`) plus::
     "min_normal_force": 1.0,                      # optional (default 0)
     "n_av": 1                                     # optional (default rank([N; G]) - rank(N))
 
-(an ``"action"`` in the file is ignored). Without FILE: the paper's planar block
+(an ``"action"`` in the file is ignored; ``-`` reads it from standard input). Without FILE: the paper's planar block
 (``jaxscore.builders.planar_block(alpha=0, p_x=0)``) with the goal "the block moves
 right at 1 m/s" (``G`` selects the block's ``v_x``, ``b_G = 1``), a 50 N budget and
 1 N minimum normal force.
@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
 from typing import Any
 
 import jax
@@ -39,7 +40,7 @@ def add_parser(subparsers: Any) -> None:
     parser = subparsers.add_parser(
         "optimize", help="optimize an HFVC action (robustness scores) for a system and goal", description=__doc__.splitlines()[0]
     )
-    parser.add_argument("file", nargs="?", help="JSON system with a \"goal\" (default: the planar block)")
+    parser.add_argument("file", nargs="?", help="JSON system with a \"goal\" (- reads standard input; default: the planar block)")
     parser.add_argument("--restarts", type=int, default=4, help="restarts: the OCHS start and K - 1 random ones (default 4)")
     parser.add_argument("--weights", default=DEFAULT_WEIGHTS, help=f"objective weights, e.g. {DEFAULT_WEIGHTS}")
     parser.add_argument("--method", choices=("lbfgs", "adam"), default="lbfgs",
@@ -93,11 +94,14 @@ def load_problem(path: str | None) -> tuple[Any, dict[str, Any]]:
         system, _ = jaxscore.builders.planar_block(alpha=0.0, p_x=0.0, dtype=jnp.float64)
         G = jnp.array([[1.0, 0.0, 0.0, 0.0, 0.0]])
         return make_problem(system, G, jnp.array([1.0]), force_limit=50.0, min_normal_force=1.0), {"source": "planar_block"}
-    try:
-        with open(path, encoding="utf-8") as handle:
-            text = handle.read()
-    except OSError as error:
-        raise CliError(f"{path}: {error.strerror or error}") from None
+    if path == "-":
+        text = sys.stdin.read()
+    else:
+        try:
+            with open(path, encoding="utf-8") as handle:
+                text = handle.read()
+        except OSError as error:
+            raise CliError(f"{path}: {error.strerror or error}") from None
     try:
         value = json.loads(text)
     except json.JSONDecodeError as error:
@@ -110,6 +114,9 @@ def load_problem(path: str | None) -> tuple[Any, dict[str, Any]]:
     goal = value.get("goal")
     if not isinstance(goal, dict) or "G" not in goal or "b_G" not in goal:
         raise CliError("system.goal: expected an object {\"G\": [[...]], \"b_G\": [...]}")
+    unknown = sorted(set(goal) - {"G", "b_G"})
+    if unknown:
+        raise CliError(f"system.goal.{unknown[0]}: unknown key (expected only \"G\" and \"b_G\")")
     try:
         G = np.asarray(goal["G"], dtype=float)
         b_G = np.asarray(goal["b_G"], dtype=float)

@@ -202,6 +202,7 @@ def _contact_rows(
     l, d, _ = system.jacobian.shape
     dtype = system.jacobian.dtype
     n_x = gain.shape[-1]
+    _check_shape(min_normal_force, ((), (l,)), f"() or ({l},) (one per contact)", "min_normal_force")
     min_normal = jnp.broadcast_to(jnp.asarray(min_normal_force, dtype), (l,))
 
     # eq. (5) with a margin: -lambda_n <= -n_min.
@@ -228,6 +229,25 @@ def _contact_rows(
     return rows, bounds, used, weights
 
 
+def _check_shape(value: ArrayLike, allowed: tuple[tuple[int, ...], ...], text: str, name: str) -> None:
+    """One-line ``ValueError`` unless ``value``'s shape is one of ``allowed`` (static:
+    works on tracers too)."""
+    shape = tuple(jnp.shape(value))
+    if shape not in allowed:
+        raise ValueError(f"{name}: expected shape {text}, got {shape}")
+
+
+def _check_action(system: ContactSystem, action: Action) -> None:
+    """``C`` ``(n_av, n)``, ``b_C`` ``(n_av,)``, ``D`` ``(n_af, n)`` with ``n_av + n_af = n_a``."""
+    n, n_a = system.n, system.n_actuated
+    n_av = jnp.shape(action.C)[0] if jnp.ndim(action.C) == 2 else 0
+    _check_shape(action.C, ((n_av, n),), f"(n_av, {n}) (n = {n} coordinates)", "action.C")
+    if n_av > n_a:
+        raise ValueError(f"action.C: expected at most n_a = {n_a} rows, got {n_av}")
+    _check_shape(action.b_C, ((n_av,),), f"({n_av},) (one entry per row of C)", "action.b_C")
+    _check_shape(action.D, ((n_a - n_av, n),), f"({n_a - n_av}, {n}) (n_af = n_a - n_av = {n_a} - {n_av} rows)", "action.D")
+
+
 def force_constraints(
     system: ContactSystem,
     action: Action,
@@ -236,8 +256,11 @@ def force_constraints(
     max_force: ArrayLike | None = None,
 ) -> ForceConstraints:
     """The QP's constraints as rows ``rows @ b_D <= bound`` (see the module docstring)."""
+    _check_action(system, action)
     n_af = action.D.shape[0]
     dtype = system.jacobian.dtype
+    if max_force is not None:
+        _check_shape(max_force, ((), (n_af,)), f"() or ({n_af},) (one per force-controlled direction)", "max_force")
     response = force_response(system, action)
     rows, bounds, used, weights = _contact_rows(
         system, response.lambda_0, response.gain, min_normal_force, friction_facets, inscribed=True
@@ -693,6 +716,9 @@ def force_margin_bound(
     l, d, _ = system.jacobian.shape
     dtype = system.jacobian.dtype
     contacts = l * d
+    k = contacts + system.n_actuated
+    _check_shape(particular, ((k,),), f"({k},) (l d + n_a)", "particular")
+    _check_shape(null_projector, ((k, k),), f"({k}, {k}) (l d + n_a)", "null_projector")
     lambda_0 = particular[:contacts].reshape(l, d)
     gain = null_projector[:contacts, contacts:].reshape(l, d, -1)  # lambda = lambda_0 + gain y
     rows, bounds, used, weights = _contact_rows(system, lambda_0, gain, min_normal_force, friction_facets, inscribed=False)

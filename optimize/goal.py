@@ -33,6 +33,7 @@ from jaxtyping import Array, ArrayLike, Bool, Float, Int
 from jaxscore import _linalg
 from jaxscore._nominal import natural_constraint
 from jaxscore._types import Action, ContactSystem, _pytree_dataclass, _static
+from jaxscore._validate import validate_system
 from ._equilibrium import static_forces
 from .force import force_margin_bound
 
@@ -189,6 +190,38 @@ def _is_concrete(x: Any) -> bool:
     return not isinstance(x, jax.core.Tracer)
 
 
+def _first_bad(values: np.ndarray, bad: np.ndarray, field: str) -> str | None:
+    """``field[i, j]: ... got x`` text of the first ``bad`` entry (None if none)."""
+    if not np.any(bad):
+        return None
+    where = np.unravel_index(int(np.flatnonzero(bad)[0]), bad.shape)
+    index = f"[{', '.join(str(int(i)) for i in where)}]" if where else ""
+    return f"{field}{index}: expected a finite number, got {values[where]}"
+
+
+def _check_inputs(system: ContactSystem, G: Array, b_G: Array, n_av: Any, force_limit: Array, min_normal_force: Array) -> None:
+    """One-line ``ValueError`` for bad inputs of :func:`make_problem`: ``n_av`` not an
+    integer, a non-scalar budget or minimum normal force; and, on concrete inputs, the
+    system (:func:`jaxscore.validate_system`), non-finite goal entries, a budget not
+    ``> 0`` (``inf``: none) and a minimum normal force not finite and ``>= 0``."""
+    if n_av is not None and (isinstance(n_av, bool) or not isinstance(n_av, (int, np.integer))):
+        raise ValueError(f"n_av: expected an integer, got {n_av!r}")
+    for name, value in (("force_limit", force_limit), ("min_normal_force", min_normal_force)):
+        if value.shape != ():
+            raise ValueError(f"{name}: expected a scalar, got shape {tuple(value.shape)}")
+    if all(_is_concrete(leaf) for leaf in jax.tree.leaves(system)):
+        validate_system(system)
+    if _is_concrete(G) and _is_concrete(b_G):
+        for name, values in (("goal.G", np.asarray(G)), ("goal.b_G", np.asarray(b_G))):
+            message = _first_bad(values, ~np.isfinite(values), name)
+            if message:
+                raise ValueError(message)
+    if _is_concrete(force_limit) and not float(force_limit) > 0:
+        raise ValueError(f"force_limit: expected a number > 0 (inf: no budget), got {float(force_limit)}")
+    if _is_concrete(min_normal_force) and not (np.isfinite(float(min_normal_force)) and float(min_normal_force) >= 0):
+        raise ValueError(f"min_normal_force: expected a finite number >= 0, got {float(min_normal_force)}")
+
+
 def make_problem(
     system: ContactSystem,
     G: ArrayLike,
@@ -209,8 +242,11 @@ def make_problem(
       min_normal_force: smallest normal force every active contact must carry.
 
     Raises:
-      ValueError: wrong goal shapes, or ``n_av`` outside what the goal allows (checked
-        when the inputs are concrete). An inconsistent goal is *not* an error here:
+      ValueError: wrong goal shapes, ``n_av`` not an integer, a budget or minimum
+        normal force that is not a scalar; and, checked when the inputs are concrete:
+        a bad system (:func:`jaxscore.validate_system`), non-finite goal entries, a
+        budget not ``> 0``, a minimum normal force not finite and ``>= 0``, ``n_av``
+        outside what the goal allows. An inconsistent goal is *not* an error here:
         the solver reports it as ``RESULTS.goal_infeasible``.
 
     Examples:
@@ -231,13 +267,22 @@ def make_problem(
         raise ValueError(f"goal.G: expected shape (n_g, {n}) (n = {n} coordinates), got {tuple(G.shape)}")
     if b_G.shape != (G.shape[0],):
         raise ValueError(f"goal.b_G: expected shape ({G.shape[0]},) (one entry per row of G), got {tuple(b_G.shape)}")
+    force_limit = jnp.asarray(force_limit, dtype)
+    min_normal_force = jnp.asarray(min_normal_force, dtype)
+    _check_inputs(system, G, b_G, n_av, force_limit, min_normal_force)
     space = (_goal_space_jit if _is_concrete(system.jacobian) else goal_space)(system, G, b_G)
     concrete = all(_is_concrete(v) for v in space.values())
-    if n_av is None:
+    defaulted = n_av is None
+    if defaulted:
         if not concrete:
             raise ValueError("n_av: must be given (an int) when make_problem runs under jit/vmap")
         n_av = int(space["n_goal_rows"])
     n_av = int(n_av)
+    if defaulted and n_av > n_a:
+        raise ValueError(
+            f"n_av: the goal needs rank([N; G]) - rank(N) = {n_av} velocity-controlled directions, "
+            f"more than the system's n_a = {n_a} actuated coordinates"
+        )
     if not 0 <= n_av <= n_a:
         raise ValueError(f"n_av: expected 0 <= n_av <= n_a = {n_a}, got {n_av}")
     if concrete:
@@ -253,7 +298,6 @@ def make_problem(
                 f"n_av: too large; at most {most} = n_av_min {needed} + n_a {n_a} - compatible {compatible} "
                 f"velocity-controlled directions keep the goal, got {n_av}"
             )
-    min_normal_force = jnp.asarray(min_normal_force, dtype)
     # A certificate: only its sign is used, so no derivative flows into it.
     bound = force_margin_bound(
         *jax.lax.stop_gradient((system, space["force_particular"], space["force_null_projector"], min_normal_force))
@@ -262,7 +306,7 @@ def make_problem(
         system=system,
         goal_matrix=G,
         goal_rhs=b_G,
-        force_limit=jnp.asarray(force_limit, dtype),
+        force_limit=force_limit,
         min_normal_force=min_normal_force,
         force_margin_bound=bound,
         n_av=n_av,

@@ -204,7 +204,9 @@ def _check_count(name: str, value: int) -> None:
         raise ValueError(f"{name}: expected an integer >= 0, got {value!r}")
 
 
-def _check_counts(ascent_steps: int, retry_restarts: int, retry_ascent_steps: int) -> None:
+def _check_counts(restarts: int, ascent_steps: int, retry_restarts: int, retry_ascent_steps: int) -> None:
+    if isinstance(restarts, bool) or not isinstance(restarts, (int, np.integer)) or restarts < 1:
+        raise ValueError(f"restarts: expected an integer >= 1, got {restarts!r}")
     _check_count("ascent_steps", ascent_steps)
     _check_count("retry_restarts", retry_restarts)
     _check_count("retry_ascent_steps", retry_ascent_steps)
@@ -454,7 +456,7 @@ def search(
     """
     if infeasible_rank not in INFEASIBLE_RANKS:
         raise ValueError(f"infeasible_rank: expected one of {INFEASIBLE_RANKS}, got {infeasible_rank!r}")
-    _check_counts(ascent_steps, retry_restarts, retry_ascent_steps)
+    _check_counts(restarts, ascent_steps, retry_restarts, retry_ascent_steps)
     solver = default_solver() if solver is None else solver
     starts = initial_params(problem, key, restarts, from_ochs, ascent_steps)
     solutions = _solutions(problem, starts, weights, solver, skip_forces_infeasible)
@@ -540,11 +542,12 @@ def _lane_solutions(problems: ActionProblem, lane_problem: Array, states: Any, w
     return jax.vmap(lambda index, state: solution_of(state, _take(problems, index), weights))(lane_problem, states)
 
 
-@jax.jit
-def _lane_priorities(problems: ActionProblem, solutions: Solution) -> Array:
+@functools.partial(jax.jit, static_argnames="restarts")
+def _lane_priorities(problems: ActionProblem, solutions: Solution, restarts: int) -> Array:
     """:func:`_rescore_priority` of every lane, ``(count * restarts,)``."""
     count = jax.tree.leaves(problems)[0].shape[0]
-    per_problem = jax.tree.map(lambda x: x.reshape((count, -1) + x.shape[1:]), solutions)
+    # Not reshape(count, -1): some leaves are empty (C with n_av = 0).
+    per_problem = jax.tree.map(lambda x: x.reshape((count, restarts) + x.shape[1:]), solutions)
     return jax.vmap(_rescore_priority)(problems, per_problem).reshape(-1)
 
 
@@ -609,7 +612,7 @@ def _rescored_lanes(problems: ActionProblem, restarts: int, solutions: Solution,
     the host, the chosen lanes re-scored in one call (padded to few sizes) and the
     others' first lane kept as it is (the same candidate again)."""
     count = jax.tree.leaves(problems)[0].shape[0]
-    priority = np.asarray(_lane_priorities(problems, solutions)).reshape(count, restarts)
+    priority = np.asarray(_lane_priorities(problems, solutions, restarts)).reshape(count, restarts)
     # The first of equals, as jnp.argmax: lane 0 where none is wanted (all -inf).
     chosen = np.argmax(priority, axis=1)
     wanted = np.flatnonzero(priority[np.arange(count), chosen] > -np.inf)
@@ -776,9 +779,11 @@ def search_batch(
         raise ValueError(f"schedule: expected one of {SCHEDULES}, got {schedule!r}")
     if infeasible_rank not in INFEASIBLE_RANKS:
         raise ValueError(f"infeasible_rank: expected one of {INFEASIBLE_RANKS}, got {infeasible_rank!r}")
-    _check_counts(ascent_steps, retry_restarts, retry_ascent_steps)
+    _check_counts(restarts, ascent_steps, retry_restarts, retry_ascent_steps)
     solver = default_solver() if solver is None else solver
     count = int(jax.tree.leaves(problems)[0].shape[0])
+    if count == 0:
+        raise ValueError("problems: expected a batch of at least one problem (leading axis 0), got 0")
     keys = jax.random.split(key, count)
     size = max(1, min(chunk_size, count))
     if progress is None:

@@ -4,6 +4,7 @@ random systems: constraints at the solution, infeasibility, vmap, gradients."""
 from __future__ import annotations
 
 import dataclasses
+import re
 
 import jax
 import jax.numpy as jnp
@@ -492,3 +493,41 @@ def test_margin_command_rejects_too_few_facets():
     system, action = _spatial_pusher(0.0)
     with pytest.raises(ValueError, match="friction_facets"):
         margin_force_command(system, action, friction_facets=2)
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        (dict(C=jnp.ones((1, 4))), r"^action\.C: expected shape \(n_av, 5\) \(n = 5 coordinates\), got \(1, 4\)"),
+        (dict(b_C=jnp.ones(2)), r"^action\.b_C: expected shape \(1,\) \(one entry per row of C\), got \(2,\)"),
+        (dict(D=jnp.ones((2, 5))), r"^action\.D: expected shape \(1, 5\) \(n_af = n_a - n_av = 2 - 1 rows\), got \(2, 5\)"),
+        (dict(min_normal_force=jnp.ones(2)), r"^min_normal_force: expected shape \(\) or \(3,\) \(one per contact\), got \(2,\)"),
+        (dict(max_force=jnp.ones(3)), r"^max_force: expected shape \(\) or \(1,\) \(one per force-controlled direction\), got \(3,\)"),
+    ],
+)
+def test_wrong_shapes_are_one_line_errors(change, message):
+    """Both force programs check the action's and the bounds' shapes (statically, so
+    also under jit) instead of broadcasting a wrong one or failing inside JAX."""
+    system, action = jaxscore.builders.planar_block(alpha=0.0, p_x=0.0)
+    change = dict(change)
+    options = {name: change.pop(name) for name in ("min_normal_force", "max_force") if name in change}
+    action = dataclasses.replace(action, **change)
+    for program in (force_command, margin_force_command, jax.jit(margin_force_command)):
+        with pytest.raises(ValueError, match=message) as info:
+            program(system, action, **options)
+        # Under jit JAX appends a note on its filtered traceback after a blank line.
+        assert re.fullmatch(message, str(info.value).split("\n")[0]), str(info.value)
+
+
+def test_the_bound_checks_its_precomputed_pieces():
+    from optimize._equilibrium import static_forces
+    from optimize.force import force_margin_bound
+
+    system, _ = jaxscore.builders.planar_block(alpha=0.0, p_x=0.0)
+    x_0, projector, _ = static_forces(system)
+    with pytest.raises(ValueError, match=r"^particular: expected shape \(8,\) \(l d \+ n_a\), got \(7,\)"):
+        force_margin_bound(system, x_0[:-1], projector)
+    with pytest.raises(ValueError, match=r"^null_projector: expected shape \(8, 8\)"):
+        force_margin_bound(system, x_0, projector[:-1])
+    with pytest.raises(ValueError, match=r"^min_normal_force: expected shape \(\) or \(3,\)"):
+        force_margin_bound(system, x_0, projector, jnp.ones(2))

@@ -53,6 +53,57 @@ def test_bad_input_one_line_errors():
         assert "\n" not in str(info.value)
 
 
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        (dict(G=GOAL_X.at[0, 0].set(jnp.nan)), r"^goal\.G\[0, 0\]: expected a finite number, got nan$"),
+        (dict(b_G=jnp.array([jnp.inf])), r"^goal\.b_G\[0\]: expected a finite number, got inf$"),
+        (dict(force_limit=-1.0), r"^force_limit: expected a number > 0 \(inf: no budget\), got -1\.0$"),
+        (dict(force_limit=jnp.nan), r"^force_limit: expected a number > 0"),
+        (dict(force_limit=jnp.ones(2)), r"^force_limit: expected a scalar, got shape \(2,\)$"),
+        (dict(min_normal_force=-0.5), r"^min_normal_force: expected a finite number >= 0, got -0\.5$"),
+        (dict(min_normal_force=jnp.nan), r"^min_normal_force: expected a finite number >= 0, got nan$"),
+        (dict(min_normal_force=jnp.ones(3)), r"^min_normal_force: expected a scalar, got shape \(3,\)$"),
+        (dict(n_av=1.5), r"^n_av: expected an integer, got 1\.5$"),
+        (dict(n_av=True), r"^n_av: expected an integer, got True$"),
+        (dict(mu=jnp.array([0.3, -0.3, 0.8])), r"^system\.mu\[1\]: expected >= 0, got -0\.3$"),
+        (dict(jacobian_nan=True), r"^system\.jacobian\[0, 0, 0\]: "),
+    ],
+)
+def test_bad_values_give_one_line_errors_naming_the_field(change, message):
+    """Non-finite goals, budgets and minimum forces, non-integer n_av and bad systems
+    are refused by make_problem itself (before: a NaN goal came back as a realized goal)."""
+    import dataclasses
+
+    system, _ = jaxscore.builders.planar_block(alpha=0.0, p_x=0.0)
+    change = dict(change)
+    if "mu" in change:
+        system = dataclasses.replace(system, mu=change.pop("mu"))
+    if change.pop("jacobian_nan", False):
+        system = dataclasses.replace(system, jacobian=system.jacobian.at[0, 0, 0].set(jnp.nan))
+    arguments = dict(G=GOAL_X, b_G=jnp.ones(1), force_limit=50.0)
+    arguments.update(change)
+    with pytest.raises(ValueError, match=message) as info:
+        make_problem(system, arguments.pop("G"), arguments.pop("b_G"), **arguments)
+    assert "\n" not in str(info.value)
+
+
+def test_a_goal_needing_more_directions_than_the_robot_has_says_so():
+    """n_av defaulted from the goal (2 directions: a free block's v_x and rotation rate,
+    the finger sticking on it) against a robot of one actuated coordinate (the finger's
+    x): the error says what the goal needs, not "got 2"."""
+    system, _ = jaxscore.builders.planar_block(alpha=0.0, p_x=0.0)
+    one_actuated = jaxscore.builders.from_matrices(
+        system.jacobian[..., :4], ["slide", "slide", "stick"], system.mu, n_actuated=1,
+        slide_direction=system.slide_direction, external_force=system.external_force[:4],
+        active=jnp.array([False, False, True]),  # no floor
+    )
+    G = jnp.array([[1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0]])
+    with pytest.raises(ValueError, match=r"^n_av: the goal needs rank\(\[N; G\]\) - rank\(N\) = 2 velocity-controlled directions, "
+                       r"more than the system's n_a = 1 actuated coordinates$"):
+        make_problem(one_actuated, G, jnp.array([1.0, 0.5]))
+
+
 def test_unrealizable_goal_is_flagged():
     """A finger touching nothing can't move a free block: consistent but unrealizable."""
     system, _ = jaxscore.builders.planar_block(alpha=0.0, p_x=0.0)

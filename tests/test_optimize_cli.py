@@ -113,3 +113,42 @@ def test_goal_errors_name_the_field(tmp_path, capsys):
     bad.write_text(json.dumps(value))
     assert main(["optimize", str(bad)]) == 2
     assert "n_av: too large" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        ({"goal": {"G": [[float("nan"), 0.0, 0.0, 0.0, 0.0]], "b_G": [1.0]}}, "system.goal.G[0, 0]: expected a finite number, got nan"),
+        ({"goal": {"G": [[1.0, 0.0, 0.0, 0.0, 0.0]], "b_G": [1.0], "speed": 2}}, "system.goal.speed: unknown key (expected only \"G\" and \"b_G\")"),
+        ({"min_normal_force": -1.0}, "system.min_normal_force: expected a finite number >= 0, got -1.0"),
+    ],
+)
+def test_bad_goal_and_force_values_are_one_line_errors(tmp_path, capsys, change, message):
+    value = json.loads(EXAMPLE.read_text())
+    value.update(change)
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps(value))  # NaN as the JSON extension Python reads back
+    assert main(["optimize", str(bad)]) == 2
+    captured = capsys.readouterr()
+    assert captured.out == "" and captured.err == f"error: {message}\n"
+
+
+def test_reads_the_system_from_standard_input(capsys, monkeypatch):
+    import io
+
+    monkeypatch.setattr("sys.stdin", io.StringIO(EXAMPLE.read_text()))
+    assert main(["optimize", "-", "--json", "--restarts", "4", "--weights", "crash=1"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["status"] in ("successful", "max_steps_reached") and out["goal_included"]
+
+
+def test_a_goal_without_velocity_control_reports_a_status(tmp_path, capsys):
+    """A zero goal row needs no velocity-controlled direction (n_av = 0): the command
+    reports the search's status instead of failing inside it."""
+    value = json.loads(EXAMPLE.read_text())
+    value["goal"] = {"G": [[0.0, 0.0, 0.0, 0.0, 0.0]], "b_G": [0.0]}
+    path = tmp_path / "still.json"
+    path.write_text(json.dumps(value))
+    assert main(["optimize", str(path), "--json", "--restarts", "2"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["action"]["C"] == [] and out["status"] in ("successful", "max_steps_reached", "scores_negative", "forces_infeasible")

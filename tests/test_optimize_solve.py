@@ -623,3 +623,38 @@ def test_search_batch_without_rescore_never_rescores_and_matches_the_single_sear
         assert int(best.status[index]) == int(single.status)
         np.testing.assert_allclose(float(best.objective[index]), float(single.objective), rtol=1e-6)
         np.testing.assert_allclose(float(best.scores.crash[index]), float(single.scores.crash), atol=1e-6)
+
+
+@pytest.mark.parametrize("restarts", [0, -1, 1.5, True])
+def test_bad_restart_counts_are_one_line_errors(restarts):
+    from optimize.search import search
+
+    problem = block_problem()
+    stacked = jax.tree.map(lambda x: jnp.asarray(x)[None], problem)
+    for run in (lambda: search(problem, jax.random.key(0), restarts=restarts), lambda: search_batch(stacked, jax.random.key(0), restarts=restarts)):
+        with pytest.raises(ValueError, match=r"^restarts: expected an integer >= 1, got ") as info:
+            run()
+        assert "\n" not in str(info.value)
+
+
+def test_an_empty_batch_is_a_one_line_error():
+    empty = jax.tree.map(lambda x: jnp.asarray(x)[None][:0], block_problem())
+    for schedule in ("lanes", "chunks"):
+        with pytest.raises(ValueError, match=r"^problems: expected a batch of at least one problem"):
+            search_batch(empty, jax.random.key(0), restarts=2, schedule=schedule)
+
+
+def test_no_velocity_controlled_direction_goes_through_every_schedule():
+    """n_av = 0 (an empty goal: C has no rows): the lane schedule's re-score step used to
+    fail reshaping the empty C; now both schedules return the single search's answer."""
+    from optimize.search import search
+
+    system, _ = jaxscore.builders.planar_block(alpha=0.0, p_x=0.0)
+    problem = make_problem(system, jnp.zeros((0, 5)), jnp.zeros(0), n_av=0, force_limit=50.0, min_normal_force=1.0)
+    stacked = jax.tree.map(lambda x: jnp.asarray(x)[None], problem)
+    alone = search(problem, jax.random.split(jax.random.key(0), 1)[0], restarts=2)  # the batch's key for it
+    for schedule in ("lanes", "chunks"):
+        best = search_batch(stacked, jax.random.key(0), restarts=2, schedule=schedule)
+        assert best.action.C.shape == (1, 0, 5)
+        assert int(best.status[0]) == int(alone.status)
+        assert all(np.all(np.isfinite(np.asarray(leaf, float))) for leaf in jax.tree.leaves(best.scores))

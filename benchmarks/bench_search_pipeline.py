@@ -1,0 +1,175 @@
+"""Benchmark: where the default ``search_batch`` spends its time, piece by piece, and
+what the objective's small matrix factorizations cost in one step.
+
+Part 1 (the pipeline): one shape group of ``bench_optimize.py``'s problems (same draw,
+budget, weights, 4 restarts) through the pieces of the default lane schedule, each
+timed after a first call that compiles it: the starts (OCHS with its margin LP, the
+screened random frames), the force certificate, the lanes (certified problems'
+lanes skipped), the exact scoring of every lane, the re-scored candidates, the
+best-of and the second round; then ``search_batch`` whole.
+
+Part 2 (the step): ``value_and_grad`` of the solver's loss, vmapped over 1000
+(problem, random start) pairs of the same group, with the four small factorizations
+of an evaluation in turn replaced by cheap stand-ins that are *not* equivalent
+(timing only): the crash surrogate's singular values (by a norm where ``C`` has one
+row), the force solve's ``eigh`` pseudo-inverse and the sliding score's SVD
+pseudo-inverse (by a regularized inverse), the chart's Cayley solve (by a
+second-order series). What is left with all four replaced is the cost of everything
+else in the step.
+
+Usage::
+
+    .venv/bin/python benchmarks/bench_search_pipeline.py --dims 2 --group 6,1 --out benchmarks/results/search_pipeline_cpu_d2
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import sys
+import time
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+import bench_objective  # noqa: E402  (beside this script)
+import bench_optimize  # noqa: E402
+import bench_search_parts  # noqa: E402
+import optimize._frames as frames  # noqa: E402
+from _results import write_results  # noqa: E402
+from jaxscore import _linalg  # noqa: E402
+from optimize._frames import random_params  # noqa: E402
+from optimize._lanes import solve_lanes  # noqa: E402
+from optimize._solve import default_solver  # noqa: E402
+
+search_module = sys.modules["optimize.search"]  # `import optimize.search` gives the function
+
+RESTARTS = 4
+
+
+def _best_time(fn, repeats: int = 3) -> tuple[object, float]:  # noqa: ANN001
+    """``fn()`` after one untimed call; the smallest of ``repeats`` timed calls."""
+    out = jax.block_until_ready(fn())
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        out = jax.block_until_ready(fn())
+        times.append(time.perf_counter() - start)
+    return out, min(times)
+
+
+def pipeline(batch, count: int) -> tuple[dict, dict]:  # noqa: ANN001
+    """Seconds per piece of the default lane schedule, and counts (certified, re-scored, retried)."""
+    S, weights, solver = search_module, bench_optimize.WEIGHTS, default_solver()
+    keys = jax.random.split(jax.random.key(0), count)
+    lane_problem = jnp.repeat(jnp.arange(count, dtype=jnp.int32), RESTARTS)
+    times: dict[str, float] = {}
+    starts, times["starts"] = _best_time(lambda: S._batch_starts(batch, keys, RESTARTS, True))
+    certified, times["certificate"] = _best_time(lambda: S._batch_forces_infeasible(batch))
+    skip = np.repeat(np.asarray(certified), RESTARTS)
+    lanes = jax.tree.map(lambda x: x.reshape((count * RESTARTS,) + x.shape[2:]), starts)
+    states, times["lanes"] = _best_time(lambda: solve_lanes(batch, lane_problem, lanes, weights, solver, width=count * RESTARTS, skip=skip))
+    solutions, times["lane scoring"] = _best_time(lambda: S._lane_solutions(batch, lane_problem, states, weights))
+    rescored, times["re-score"] = _best_time(lambda: S._rescored_lanes(batch, RESTARTS, solutions, weights))
+    best, times["best-of"] = _best_time(lambda: S._best_of_lanes(batch, starts, solutions, rescored, weights, True, "weighted"))
+    retry = (batch, keys, best, weights, solver, "weighted", True, S.RETRY_RESTARTS, S.RETRY_ASCENT_STEPS, count)
+    _, times["second round"] = _best_time(lambda: S._retried_batch(*retry))
+    _, times["search_batch (whole)"] = _best_time(
+        lambda: S.search_batch(batch, jax.random.key(0), RESTARTS, weights, solver, chunk_size=count, progress=False)
+    )
+    priority = np.asarray(S._lane_priorities(batch, solutions, RESTARTS)).reshape(count, RESTARTS)
+    counts = {
+        "certified": int(np.sum(certified)),
+        "lane_steps": int(np.asarray(states.step).sum()),
+        "rescored": int(np.sum(priority.max(axis=1) > -np.inf)),
+        "retried": int(np.sum(np.asarray(S._batch_needs_retry(batch, best)))),
+    }
+    return times, counts
+
+
+STAND_INS = ("singular values", "force eigh", "slide pinv", "cayley")
+
+
+def _patched(names: tuple[str, ...]) -> dict:
+    """Install the stand-ins ``names``; returns the originals to restore."""
+    originals = {
+        "singular_values": _linalg.singular_values,
+        "psd_pinv": _linalg.psd_pinv,
+        "pinv_with_cutoff": _linalg.pinv_with_cutoff,
+        "cayley": frames.cayley,
+    }
+    if "singular values" in names:
+        _linalg.singular_values = lambda a: _linalg.safe_norm(a)[None] if a.shape[0] == 1 else originals["singular_values"](a)
+    if "force eigh" in names:
+        _linalg.psd_pinv = lambda gram, cutoff: jnp.linalg.inv(gram + 1e-9 * jnp.eye(gram.shape[0], dtype=gram.dtype))
+    if "slide pinv" in names:
+        _linalg.pinv_with_cutoff = lambda a, cutoff: a.T @ jnp.linalg.inv(a @ a.T + 1e-9 * jnp.eye(a.shape[0], dtype=a.dtype))
+    if "cayley" in names:
+        frames.cayley = lambda A: jnp.eye(A.shape[0], dtype=A.dtype) + A + A @ A / 2
+    return originals
+
+
+def _restore(originals: dict) -> None:
+    _linalg.singular_values = originals["singular_values"]
+    _linalg.psd_pinv = originals["psd_pinv"]
+    _linalg.pinv_with_cutoff = originals["pinv_with_cutoff"]
+    frames.cayley = originals["cayley"]
+
+
+def step_costs(batch, count: int, evaluations: int = 1000) -> dict[str, float]:  # noqa: ANN001
+    """Microseconds per ``value_and_grad`` of the loss, plain and with each stand-in (and all)."""
+    index = np.arange(evaluations) % count
+    problems = jax.tree.map(lambda x: x[index], batch)
+    params = jax.vmap(random_params)(problems, jax.random.split(jax.random.key(1), evaluations))
+    costs = {}
+    for names in [()] + [(name,) for name in STAND_INS] + [STAND_INS]:
+        originals = _patched(names)
+        try:
+            step = jax.jit(jax.vmap(jax.value_and_grad(bench_objective._loss)))  # a new trace per patch
+            _, seconds = _best_time(lambda: step(params, problems), repeats=7)
+        finally:
+            _restore(originals)
+        costs[" + ".join(names) if names else "as is"] = 1e6 * seconds / evaluations
+    return costs
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--dims", type=int, default=2)
+    parser.add_argument("--group", default="6,1", help="n_a,n_av of the shape group")
+    parser.add_argument("--out", default=None)
+    args = parser.parse_args(argv)
+    key = tuple(int(x) for x in args.group.split(","))
+    problems, batch = bench_search_parts.shape_group(args.dims, key)
+    if problems is None:
+        print(f"--group: no shape group {key}; there are {batch}", file=sys.stderr)
+        return 2
+    count = len(problems)
+    lines = [f"{platform.machine()} cpus={os.cpu_count()} load1={os.getloadavg()[0]:.1f} jax {jax.__version__}",
+             f"d={args.dims} group n_a={key[0]} n_av={key[1]}: {count} problems x {RESTARTS} restarts (bench_optimize.py's draw)"]
+    times, counts = pipeline(batch, count)
+    parts = sum(seconds for name, seconds in times.items() if "whole" not in name)
+    for name, seconds in times.items():
+        lines.append(f"  {name:22s} {1e3 * seconds / count:6.2f} ms/problem")
+    lines.append(f"  {'sum of the pieces':22s} {1e3 * parts / count:6.2f} ms/problem")
+    lines.append(f"  certified {counts['certified']}, lane steps {counts['lane_steps']}, re-scored {counts['rescored']}, "
+                 f"retried {counts['retried']}")
+    costs = step_costs(batch, count)
+    lines.append("value_and_grad of the solver's loss, 1000 vmapped, us each (stand-ins are for timing only):")
+    for name, micros in costs.items():
+        lines.append(f"  {name:60s} {micros:6.1f} us")
+    lines.append(f"load1 at the end {os.getloadavg()[0]:.1f}")
+    print("\n".join(lines))
+    if args.out:
+        report = {"dims": args.dims, "group": list(key), "count": count, "seconds": times, "counts": counts, "step_us": costs}
+        write_results(args.out, report, lines)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

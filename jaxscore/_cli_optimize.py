@@ -124,13 +124,10 @@ def load_problem(path: str | None) -> tuple[Any, dict[str, Any]]:
         raise CliError("system.goal: G and b_G must be numbers (a matrix and a vector)") from None
     if G.ndim != 2 or G.shape[1] != n:
         raise CliError(f"system.goal.G: expected shape (n_g, {n}) (n = {n} coordinates), got {G.shape}")
+    # Their values (a budget > 0, n_min finite and >= 0, n_av an integer) are checked by make_problem.
     force_limit = _number(value.get("force_limit", math.inf), "system.force_limit")
-    if not force_limit > 0:
-        raise CliError(f"system.force_limit: expected > 0, got {force_limit}")
     min_normal = _number(value.get("min_normal_force", 0.0), "system.min_normal_force")
     n_av = value.get("n_av")
-    if n_av is not None and (isinstance(n_av, bool) or not isinstance(n_av, int)):
-        raise CliError(f"system.n_av: expected an integer, got {json.dumps(n_av)}")
     try:
         problem = make_problem(system, G, b_G, n_av=n_av, force_limit=force_limit, min_normal_force=min_normal)
     except ValueError as error:

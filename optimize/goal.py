@@ -33,7 +33,7 @@ from jaxtyping import Array, ArrayLike, Bool, Float, Int
 from jaxscore import _linalg
 from jaxscore._nominal import natural_constraint
 from jaxscore._types import Action, ContactSystem, _pytree_dataclass, _static
-from jaxscore._validate import validate_system
+from jaxscore._validate import _check_finite, array_names, validate_system
 from ._equilibrium import static_forces
 from .force import force_margin_bound
 
@@ -190,15 +190,6 @@ def _is_concrete(x: Any) -> bool:
     return not isinstance(x, jax.core.Tracer)
 
 
-def _first_bad(values: np.ndarray, bad: np.ndarray, field: str) -> str | None:
-    """``field[i, j]: ... got x`` text of the first ``bad`` entry (None if none)."""
-    if not np.any(bad):
-        return None
-    where = np.unravel_index(int(np.flatnonzero(bad)[0]), bad.shape)
-    index = f"[{', '.join(str(int(i)) for i in where)}]" if where else ""
-    return f"{field}{index}: expected a finite number, got {values[where]}"
-
-
 def _check_inputs(system: ContactSystem, G: Array, b_G: Array, n_av: Any, force_limit: Array, min_normal_force: Array) -> None:
     """One-line ``ValueError`` for bad inputs of :func:`make_problem`: ``n_av`` not an
     integer, a non-scalar budget or minimum normal force; and, on concrete inputs, the
@@ -212,10 +203,8 @@ def _check_inputs(system: ContactSystem, G: Array, b_G: Array, n_av: Any, force_
     if all(_is_concrete(leaf) for leaf in jax.tree.leaves(system)):
         validate_system(system)
     if _is_concrete(G) and _is_concrete(b_G):
-        for name, values in (("goal.G", np.asarray(G)), ("goal.b_G", np.asarray(b_G))):
-            message = _first_bad(values, ~np.isfinite(values), name)
-            if message:
-                raise ValueError(message)
+        for field, values in (("G", G), ("b_G", b_G)):
+            _check_finite(np.asarray(values), 0, field, array_names("goal"))  # goal.G[0, 0]: ...
     if _is_concrete(force_limit) and not float(force_limit) > 0:
         raise ValueError(f"force_limit: expected a number > 0 (inf: no budget), got {float(force_limit)}")
     if _is_concrete(min_normal_force) and not (np.isfinite(float(min_normal_force)) and float(min_normal_force) >= 0):

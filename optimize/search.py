@@ -198,15 +198,14 @@ def _ascended_frame(problem: ActionProblem, start: ActionParams, steps: int, rat
     return _with_margin_force(problem, centred)
 
 
-def _check_count(name: str, value: int) -> None:
-    """One-line ``ValueError`` unless ``value`` is an integer >= 0 (``name`` the argument)."""
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
-        raise ValueError(f"{name}: expected an integer >= 0, got {value!r}")
+def _check_count(name: str, value: int, minimum: int = 0) -> None:
+    """One-line ``ValueError`` unless ``value`` is an integer >= ``minimum`` (``name`` the argument)."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
+        raise ValueError(f"{name}: expected an integer >= {minimum}, got {value!r}")
 
 
 def _check_counts(restarts: int, ascent_steps: int, retry_restarts: int, retry_ascent_steps: int) -> None:
-    if isinstance(restarts, bool) or not isinstance(restarts, (int, np.integer)) or restarts < 1:
-        raise ValueError(f"restarts: expected an integer >= 1, got {restarts!r}")
+    _check_count("restarts", restarts, minimum=1)
     _check_count("ascent_steps", ascent_steps)
     _check_count("retry_restarts", retry_restarts)
     _check_count("retry_ascent_steps", retry_ascent_steps)

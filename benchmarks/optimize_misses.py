@@ -173,6 +173,14 @@ def explain(p, samples: int, seed: int, ascents: int = 0, ascent_steps: int = 20
     )
 
 
+def load_results(prefix: str, d: int, seed: int) -> tuple[dict, list]:
+    """``bench_optimize.py``'s per-problem scores (``PREFIX_d{d}_per_problem.npz``) and
+    its problems, drawn again from the seed in the same order."""
+    data = dict(np.load(f"{prefix}_d{d}_per_problem.npz"))
+    groups = _draw_groups(np.random.default_rng(seed), d, len(data["ours_crash"]), [1, 2, 3])
+    return data, [p for _, group in groups for p in group]
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--dims", type=int, default=2)
@@ -184,9 +192,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", default=None)
     args = parser.parse_args(argv)
     d = args.dims
-    data = np.load(f"{args.results}_d{d}_per_problem.npz")
-    groups = _draw_groups(np.random.default_rng(args.seed), d, len(data["ours_crash"]), [1, 2, 3])
-    problems = [p for _, group in groups for p in group]
+    data, problems = load_results(args.results, d, args.seed)
     guards = data["hs3_guards_met"] | data["ochs_guards_met"]
     misses = np.where(guards & ~data["ours_positive"])[0]
     lines = [f"d={d}: {int(guards.sum())} problems where a baseline meets its guards, ours not all positive on {misses.size}",

@@ -30,7 +30,6 @@ Usage::
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 
 import jax
@@ -43,7 +42,7 @@ import scipy.optimize  # noqa: E402
 
 from _results import write_results  # noqa: E402
 from bench_optimize import FORCE_LIMIT, MIN_NORMAL_FORCE, WEIGHTS  # noqa: E402
-from optimize_misses import force_bound, load_results, velocity_ascent  # noqa: E402
+from optimize_misses import force_bound, load_results, misses_parser, velocity_ascent  # noqa: E402
 
 import jaxscore  # noqa: E402
 import optimize  # noqa: E402
@@ -123,13 +122,7 @@ def constrained_max_crash(problem, starts: list[ActionParams], with_forces: bool
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--dims", type=int, default=2)
-    parser.add_argument("--results", required=True, help="bench_optimize.py --out prefix (reads PREFIX_d{d}_per_problem.npz)")
-    parser.add_argument("--ascents", type=int, default=64, help="random frames ascended on min(S_crash, S_slide), then SLSQP")
-    parser.add_argument("--ascent-steps", type=int, default=200)
-    parser.add_argument("--seed", type=int, default=0, help="bench_optimize.py's --seed")
-    parser.add_argument("--out", default=None)
+    parser = misses_parser(__doc__.splitlines()[0], 64, "random frames ascended on min(S_crash, S_slide), then SLSQP")
     args = parser.parse_args(argv)
     d = args.dims
     data, problems = load_results(args.results, d, args.seed)
@@ -174,6 +167,9 @@ def main(argv: list[str] | None = None) -> int:
                      f" | {margin:+.4g} | {row['gap']:+.5f}{extra} | {verdict}")
         rows.append(row)
         print(lines[-1], flush=True)
+        # Each problem's shapes compile every function anew; without this the JIT's
+        # code mappings pile up until LLVM cannot map more (vm.max_map_count).
+        jax.clear_caches()
     verdicts = [r["verdict"].split(":")[0] for r in rows]
     lines.append("verdicts: " + ", ".join(f"{v} {verdicts.count(v)}" for v in sorted(set(verdicts))))
     print(lines[-1])

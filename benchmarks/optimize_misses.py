@@ -181,15 +181,22 @@ def load_results(prefix: str, d: int, seed: int) -> tuple[dict, list]:
     return data, [p for _, group in groups for p in group]
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def misses_parser(description: str, ascents: int, ascents_help: str) -> argparse.ArgumentParser:
+    """The arguments this script and ``crash_misses.py`` share (which results, how
+    many ascended frames, where to write)."""
+    parser = argparse.ArgumentParser(description=description)
     parser.add_argument("--dims", type=int, default=2)
     parser.add_argument("--results", required=True, help="bench_optimize.py --out prefix (reads PREFIX_d{d}_per_problem.npz)")
-    parser.add_argument("--samples", type=int, default=500)
-    parser.add_argument("--ascents", type=int, default=1000, help="random frames ascended on min(S_crash, S_slide)")
+    parser.add_argument("--ascents", type=int, default=ascents, help=ascents_help)
     parser.add_argument("--ascent-steps", type=int, default=200)
     parser.add_argument("--seed", type=int, default=0, help="bench_optimize.py's --seed")
     parser.add_argument("--out", default=None)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = misses_parser(__doc__.splitlines()[0], 1000, "random frames ascended on min(S_crash, S_slide)")
+    parser.add_argument("--samples", type=int, default=500)
     args = parser.parse_args(argv)
     d = args.dims
     data, problems = load_results(args.results, d, args.seed)

@@ -30,7 +30,7 @@ import numpy as np  # noqa: E402
 
 from _results import write_results  # noqa: E402
 from bench_optimize import FORCE_LIMIT, MIN_NORMAL_FORCE, WEIGHTS  # noqa: E402
-from crash_misses import _every_score_positive, constrained_max_crash  # noqa: E402
+from crash_misses import constrained_max_crash, summary  # noqa: E402
 from optimize_misses import load_results  # noqa: E402
 
 import jaxscore  # noqa: E402
@@ -41,13 +41,9 @@ from optimize.random_problems import to_problem  # noqa: E402
 
 
 def _smallest(scores: jaxscore.Scores) -> str:
-    parts = dict(engage=(scores.engage, scores.engage_mask), stick=(scores.stick, scores.stick_mask),
-                 slide=(scores.slide, scores.slide_mask))
-    text = [f"crash {float(scores.crash):.5f}"]
-    for name, (values, mask) in parts.items():
-        chosen = np.asarray(values)[np.asarray(mask)]
-        if chosen.size:
-            text.append(f"min {name} {chosen.min():+.3g}")
+    row = summary(scores)
+    text = [f"crash {row['crash']:.5f}"]
+    text += [f"min {name} {row[name]:+.3g}" for name in ("engage", "stick", "slide") if not np.isnan(row[name])]
     return ", ".join(text)
 
 
@@ -77,10 +73,9 @@ def main(argv: list[str] | None = None) -> int:
         row = dict(problem=i, ours_crash=miss["ours_crash"], constrained_max=miss["constrained_max"], search=[])
         cells = []
         for k in restarts:
-            scores = jaxscore.scores(problem.system, optimize.search(problem, jax.random.key(0), k, WEIGHTS, solver).action)
-            positive = bool(_every_score_positive(scores))
-            row["search"].append(dict(restarts=k, crash=float(scores.crash), all_positive=positive))
-            cells.append(f"{float(scores.crash):.5f} ({'all positive' if positive else 'not all positive'})")
+            found = summary(jaxscore.scores(problem.system, optimize.search(problem, jax.random.key(0), k, WEIGHTS, solver).action))
+            row["search"].append(dict(restarts=k, crash=found["crash"], all_positive=found["positive"]))
+            cells.append(f"{found['crash']:.5f} ({'all positive' if found['positive'] else 'not all positive'})")
         lines.append(f"{i:4d} | {miss['ours_crash']:.5f} | {miss['constrained_max']:.5f} | " + " | ".join(cells))
         print(lines[-1], flush=True)
         if miss["verdict"].startswith("reachable"):

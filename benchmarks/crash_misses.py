@@ -41,7 +41,7 @@ import numpy as np  # noqa: E402
 import scipy.optimize  # noqa: E402
 
 from _results import write_results  # noqa: E402
-from bench_optimize import FORCE_LIMIT, MIN_NORMAL_FORCE, WEIGHTS  # noqa: E402
+from bench_optimize import FORCE_LIMIT, MIN_NORMAL_FORCE, WEIGHTS, _summary  # noqa: E402
 from optimize_misses import force_bound, load_results, misses_parser, velocity_ascent  # noqa: E402
 
 import jaxscore  # noqa: E402
@@ -55,9 +55,11 @@ from optimize.random_problems import to_problem  # noqa: E402
 TARGET_GAP = 1e-3
 
 
-def _every_score_positive(scores: jaxscore.Scores) -> jax.Array:
-    parts = [(scores.engage, scores.engage_mask), (scores.stick, scores.stick_mask), (scores.slide, scores.slide_mask)]
-    return (scores.crash > 0) & jnp.all(jnp.stack([jnp.all(jnp.where(m, v > 0, True)) for v, m in parts]))
+def summary(scores: jaxscore.Scores) -> dict[str, float | bool]:
+    """One action's ``S_crash``, smallest engaging / sticking / sliding score (nan where
+    none applies) and whether every score is positive: ``bench_optimize``'s summary,
+    so "all positive" means what it means in the benchmark."""
+    return {name: value[0].item() for name, value in _summary(jax.tree.map(lambda x: x[None], scores)).items()}
 
 
 def _action(x: jax.Array, start: ActionParams, problem):  # noqa: ANN001, ANN202
@@ -111,8 +113,10 @@ def constrained_max_crash(problem, starts: list[ActionParams], with_forces: bool
             constraints=[dict(c, args=(start,)) for c in constraints], options=dict(maxiter=300, ftol=1e-12),
         )
         crash = -float(_negative_crash(result.x, start, problem))
-        margin, b_D = _force_margin(result.x, start, problem)
-        ok = float(np.min(_slides(result.x, start, problem))) >= -1e-9 and (not with_forces or float(margin) >= 0)
+        ok = float(np.min(_slides(result.x, start, problem))) >= -1e-9
+        if with_forces:
+            margin, b_D = _force_margin(result.x, start, problem)
+            ok = ok and float(margin) >= 0
         if ok and np.isfinite(crash):
             feasible += 1
             if crash > best:
@@ -155,8 +159,7 @@ def main(argv: list[str] | None = None) -> int:
             # The relaxation's best needs forces it cannot have: add the margin LP as a
             # constraint (slow: its Jacobian by finite differences), from ours and OCHS.
             forced, forced_action, _ = constrained_max_crash(problem, starts[:2], with_forces=True)
-            scores = jaxscore.scores(problem.system, forced_action) if forced_action is not None else None
-            positive = scores is not None and bool(_every_score_positive(scores))
+            positive = forced_action is not None and summary(jaxscore.scores(problem.system, forced_action))["positive"]
             row.update(with_forces_max=forced, with_forces_all_positive=positive, gap_with_forces=forced - target)
             met = positive and forced >= target
             verdict = ("reachable: an all-positive action meets it" if met else

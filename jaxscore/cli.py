@@ -3,6 +3,8 @@
 Each subcommand lives in its own module ``jaxscore/_cli_<name>.py`` exposing
 ``add_parser(subparsers)`` (which sets ``func`` on its parser) so the pieces stay
 independent. Errors are one line on stderr and a non-zero exit, never a traceback.
+Run as a program, it keeps compiled programs on disk between runs
+(:mod:`jaxscore._compilation_cache`; ``JAXSCORE_CACHE_DIR=off`` turns that off).
 """
 
 from __future__ import annotations
@@ -38,8 +40,16 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    as_program = argv is None
     argv = list(sys.argv[1:] if argv is None else argv)
     import jax
+
+    if as_program:  # in-process callers keep JAX's process-wide cache settings their own
+        from ._compilation_cache import cache_directory, enable_compilation_cache
+
+        warning = enable_compilation_cache(cache_directory())
+        if warning:
+            print(warning, file=sys.stderr)
 
     # float64 is the CLI's default. Set it before any subcommand module is imported,
     # so nothing is created in the wrong precision at import time (subcommands' own

@@ -1,5 +1,12 @@
 """Strict JAX configuration for the whole suite (as lineax/equinox do)."""
 
+import os
+
+# The CLI's on-disk compilation cache stays off for programs the tests start
+# (subprocesses inherit this); tests/test_compilation_cache.py turns it on in a
+# temporary directory.
+os.environ["JAXSCORE_CACHE_DIR"] = "off"
+
 import jax
 
 jax.config.update("jax_enable_x64", True)

@@ -5,8 +5,9 @@
 Each command runs as its own process three times, one after another: with the
 cache off (``JAXSCORE_CACHE_DIR=off``), with an empty cache directory (cold: it
 compiles and writes) and again with that directory (warm: it loads). Outputs of
-the three runs must be the same (the sweep's CSV files are compared; its figures
-are not, since matplotlib stamps them). Wall time includes Python's start-up and
+the three runs must be the same: stdout and the CSV and JSON files written (the
+sweep's CSV files, refine's summary.json; figures are not compared, since
+matplotlib stamps them). Wall time includes Python's start-up and
 the imports.
 """
 
@@ -36,7 +37,7 @@ COMMANDS = {
 
 def _digest(stdout: str, out: pathlib.Path) -> str:
     h = hashlib.sha256(stdout.encode())
-    for path in sorted(out.rglob("*.csv")):
+    for path in sorted([*out.rglob("*.csv"), *out.rglob("*.json")]):
         h.update(path.read_bytes())
     return h.hexdigest()[:16]
 
@@ -82,7 +83,7 @@ def main(argv: list[str] | None = None) -> int:
         lines.append(f"  {name:20s} {off:6.1f} / {cold:6.1f} / {warm:6.1f} s   {off / warm:4.1f}x   "
                      f"{entries} entries, {size / 1e6:.1f} MB   load {row['load1']:.1f}")
         print(lines[-1], flush=True)
-    lines.append("outputs identical across the three runs of each command (stdout, and the sweep's / refine's CSV files)")
+    lines.append("outputs identical across the three runs of each command (stdout, the sweep's CSV files, refine's summary.json)")
     if args.out:
         write_results(args.out, report, lines)
     print("\n".join(lines))

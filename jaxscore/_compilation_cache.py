@@ -49,13 +49,17 @@ def enable_compilation_cache(directory: Path | None) -> str | None:
         return None
     try:
         directory.mkdir(parents=True, exist_ok=True)
-        if not os.access(directory, os.W_OK | os.X_OK):
-            raise PermissionError(13, "not writable")
     except OSError as error:
-        return f"warning: no compilation cache ({ENVIRONMENT_VARIABLE}={directory}: {error.strerror or error})"
+        return _warning(directory, error.strerror or str(error))
+    if not os.access(directory, os.W_OK | os.X_OK):
+        return _warning(directory, "not writable")
     jax.config.update("jax_compilation_cache_dir", str(directory))
     # Every compile is kept, not only those over JAX's default of 1 s: a run is
     # many small programs (the optimizer's lane pool compiles one per width).
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     jax.config.update("jax_compilation_cache_max_size", MAX_BYTES)
     return None
+
+
+def _warning(directory: Path, reason: str) -> str:
+    return f"warning: no compilation cache ({ENVIRONMENT_VARIABLE}={directory}: {reason})"

@@ -1,6 +1,8 @@
 """Strict JAX configuration for the whole suite (as lineax/equinox do)."""
 
 import os
+import sys
+from pathlib import Path
 
 # The CLI's on-disk compilation cache stays off for programs the tests start
 # (subprocesses inherit this); tests/test_compilation_cache.py turns it on in a
@@ -14,6 +16,17 @@ jax.config.update("jax_numpy_dtype_promotion", "strict")
 jax.config.update("jax_numpy_rank_promotion", "raise")
 
 import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+@pytest.fixture(scope="session")
+def project_python() -> str:
+    """The interpreter for tests that start ``python -m jaxscore``: the project's
+    virtual environment where there is one (the README's commands make it), else
+    the one running the tests."""
+    python = ROOT / ".venv" / "bin" / "python"
+    return str(python) if python.exists() else sys.executable
 
 
 @pytest.fixture(autouse=True, scope="module")

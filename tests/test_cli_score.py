@@ -419,16 +419,14 @@ def test_mjcf_system_is_validated(capsys, monkeypatch, action_file):
 
 
 @pytest.mark.slow
-def test_entry_point_subprocess(tmp_path):
-    python = ROOT / ".venv" / "bin" / "python"
-    python = str(python) if python.exists() else sys.executable
+def test_entry_point_subprocess(tmp_path, project_python):
     example = str(EXAMPLES / "planar_block.json")
-    done = subprocess.run([python, "-m", "jaxscore", "score", "--json", example], capture_output=True, text=True, cwd=ROOT, timeout=120)
+    done = subprocess.run([project_python, "-m", "jaxscore", "score", "--json", example], capture_output=True, text=True, cwd=ROOT, timeout=120)
     assert done.returncode == 0, done.stderr
     assert done.stderr == ""
     assert_result_matches(parse_one_json_value(done.stdout), *io.load_json(example))
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps(_list_with_bad_fourth()))
-    done = subprocess.run([python, "-m", "jaxscore", "score", str(bad)], capture_output=True, text=True, cwd=ROOT, timeout=120)
+    done = subprocess.run([project_python, "-m", "jaxscore", "score", str(bad)], capture_output=True, text=True, cwd=ROOT, timeout=120)
     assert done.returncode == 2 and done.stdout == ""
     assert done.stderr == "error: systems[3].contacts[1].jacobian: expected shape (2, 5) (d, n), got (3, 5)\n"

@@ -47,6 +47,8 @@ from .goal import ActionProblem, rank_tolerance
 
 HS_ITERATIONS = 50
 HS_STEP = 0.1
+FRICTION_FACETS = 8
+"""Facets of the friction pyramid in the baselines' force QPs (spatial contacts)."""
 
 
 class Baseline(NamedTuple):
@@ -70,8 +72,8 @@ def _null_rows(matrix: Array, count: int) -> Array:
     return jax.lax.dynamic_slice(vt, (start, jnp.zeros((), jnp.int32)), (count, n))
 
 
-def _complete(problem: ActionProblem, C_a: Array, guards: dict, force_objective: str = "command") -> Baseline:
-    """Action from actuated velocity rows ``C_a``: ``D = Null(C_a)^T``, ``b_C = C v*``, QP forces."""
+def _velocity_action(problem: ActionProblem, C_a: Array) -> Action:
+    """Action from actuated velocity rows ``C_a``: ``D = Null(C_a)^T``, ``b_C = C v*``, ``b_D = 0``."""
     system = problem.system
     n_u = system.n - system.n_actuated
     n_af = problem.n_af
@@ -79,7 +81,21 @@ def _complete(problem: ActionProblem, C_a: Array, guards: dict, force_objective:
     D_a = _null_rows(C_a, n_af) if n_af > 0 else jnp.zeros((0, system.n_actuated), dtype)
     C = jnp.concatenate([jnp.zeros((C_a.shape[0], n_u), dtype), C_a], axis=1)
     D = jnp.concatenate([jnp.zeros((n_af, n_u), dtype), D_a], axis=1)
-    action = Action(C=C, b_C=C @ problem.goal_velocity, D=D, b_D=jnp.zeros(n_af, dtype))
+    return Action(C=C, b_C=C @ problem.goal_velocity, D=D, b_D=jnp.zeros(n_af, dtype))
+
+
+def _complete(problem: ActionProblem, C_a: Array, guards: dict, force_objective: str = "command") -> Baseline:
+    """Action from actuated velocity rows ``C_a`` (:func:`_velocity_action`), QP forces."""
+    return with_qp_forces(problem, _velocity_action(problem, C_a), guards, force_objective)
+
+
+def with_qp_forces(problem: ActionProblem, action: Action, guards: dict, force_objective: str = "command") -> Baseline:
+    """``action`` with the baselines' force command (module docstring): the least-norm
+    ``b_D`` meeting ``guards`` (:func:`optimize.force.force_command`), or with
+    ``force_objective="all"`` OCHS's QP. Only ``action``'s ``C``, ``b_C``, ``D`` matter."""
+    system = problem.system
+    n_af = problem.n_af
+    C, D = action.C, action.D
     limit = problem.force_limit
     max_force = jnp.where(jnp.isfinite(limit), limit, 1e12)
     command = force_command(system, action, min_normal_force=problem.min_normal_force, max_force=max_force, **guards)
@@ -87,7 +103,7 @@ def _complete(problem: ActionProblem, C_a: Array, guards: dict, force_objective:
     if force_objective == "all" and n_af > 0:
         b_D = _all_forces_qp(problem, action, command.b_D, max_force, guards)
     action = Action(C=C, b_C=action.b_C, D=D, b_D=b_D)
-    return Baseline(action=action, guards_met=command.feasible, cost=jnp.zeros((), dtype))
+    return Baseline(action=action, guards_met=command.feasible, cost=jnp.zeros((), C.dtype))
 
 
 def _all_forces_qp(problem: ActionProblem, action: Action, fallback: Array, max_force: Array, guards: dict) -> Array:
@@ -117,7 +133,7 @@ def _null_projector(matrix: Array) -> Array:
     return jnp.eye(matrix.shape[1], dtype=matrix.dtype) - _linalg.row_space_projector(matrix)
 
 
-def hs(problem: ActionProblem, key: Array, starts: int = 3, friction_facets: int = 8, iterations: int = HS_ITERATIONS) -> Baseline:
+def hs(problem: ActionProblem, key: Array, starts: int = 3, friction_facets: int = FRICTION_FACETS, iterations: int = HS_ITERATIONS) -> Baseline:
     """HS (ICRA 2019) with ``starts`` random starts (HS3: ``starts=3``) of ``iterations``
     projected gradient steps each (the paper's 50 by default).
 
@@ -166,7 +182,7 @@ def hs(problem: ActionProblem, key: Array, starts: int = 3, friction_facets: int
     return out._replace(cost=costs[best])
 
 
-def ochs(problem: ActionProblem, friction_facets: int = 8, force_objective: str = "all") -> Baseline:
+def ochs(problem: ActionProblem, friction_facets: int = FRICTION_FACETS, force_objective: str = "all") -> Baseline:
     """OCHS (ICRA 2021).
 
     Args:
@@ -185,6 +201,17 @@ def ochs(problem: ActionProblem, friction_facets: int = 8, force_objective: str 
     """
     if force_objective not in ("all", "command"):
         raise ValueError(f"force_objective: expected 'all' or 'command', got {force_objective!r}")
+    return with_qp_forces(problem, ochs_velocity_command(problem), dict(friction_facets=friction_facets), force_objective)
+
+
+def ochs_velocity_command(problem: ActionProblem) -> Action:
+    """OCHS's velocity command (``C``, ``b_C``, and ``D = Null(C_a)^T``), ``b_D = 0``:
+    :func:`ochs` without its force QP (:func:`with_qp_forces` adds it)."""
+    return _velocity_action(problem, _ochs_rows(problem))
+
+
+def _ochs_rows(problem: ActionProblem) -> Array:
+    """OCHS's actuated velocity rows ``C_a`` (``n_av x n_a``; module docstring)."""
     system = problem.system
     n, n_a, n_av = system.n, system.n_actuated, problem.n_av
     n_u = n - n_a
@@ -208,5 +235,4 @@ def ochs(problem: ActionProblem, friction_facets: int = 8, force_objective: str 
     W = _null_rows(jnp.concatenate([K, padding]), n_av) if n_av > 0 else jnp.zeros((0, n_a), dtype)
     C_general = W @ U_bar
     C_all = U_bar[:n_av]
-    C_a = jnp.where(problem.n_goal_rows == q, C_all, C_general)
-    return _complete(problem, C_a, dict(friction_facets=friction_facets), force_objective)
+    return jnp.where(problem.n_goal_rows == q, C_all, C_general)

@@ -3,7 +3,8 @@
 Restart 0 starts from the OCHS action (:func:`optimize.baselines.ochs`) when
 ``from_ochs`` is set, with the force command of largest engaging / sticking margin
 for OCHS's velocity command (:func:`optimize.force.margin_force_command`, an LP)
-where that margin is positive, else OCHS's own; the others from random frames with
+where that margin is positive, else OCHS's own (each computed only where kept:
+:func:`_ochs_start`); the others from random frames with
 ``b_D = 0``, each the best of ``SCREEN`` uniformly random ones by ``min(S_crash,
 S_slide)`` (velocity scores: no solve needed); the feasibility phase finds their
 forces. (A QP force command per random start, :func:`optimize.force.force_command`,
@@ -47,7 +48,6 @@ first round did not reach every score positive (docs/optimize.md, "Retry").
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 import sys
 from typing import Any
@@ -60,6 +60,7 @@ from jaxtyping import Array
 
 from jaxscore._batch import sharded_map
 from jaxscore._scores import crash_score
+from jaxscore._types import Action
 
 from ._frames import ActionParams, _force_parameter, block_mask, cayley, params_from_action, params_to_action, random_params
 from ._objective import Weights, crash_surrogate
@@ -77,7 +78,7 @@ from ._solve import (
     solution_of,
     solve,
 )
-from .baselines import ochs
+from .baselines import FRICTION_FACETS, ochs_velocity_command, with_qp_forces
 from ._velocity import slide_scores
 from .force import margin_force_command
 from .goal import ActionProblem, forces_infeasible
@@ -106,18 +107,24 @@ _ASCENT_RATE = 0.05
 
 
 def initial_params(
-    problem: ActionProblem, key: Array, restarts: int, from_ochs: bool = True, ascent_steps: int = 0, ascent_rate: float = _ASCENT_RATE
+    problem: ActionProblem,
+    key: Array,
+    restarts: int,
+    from_ochs: bool = True,
+    ascent_steps: int = 0,
+    ascent_rate: float = _ASCENT_RATE,
+    lazy_forces: bool = True,
 ) -> ActionParams:
     """``restarts`` starts (leaves stacked on axis 0): OCHS first if ``from_ochs``.
 
-    The OCHS start is OCHS's velocity command with the force command of
-    :func:`_with_margin_force`: its engaging and sticking scores are positive
+    The OCHS start (:func:`_ochs_start`) is OCHS's velocity command with the force
+    command of :func:`_with_margin_force`: its engaging and sticking scores are positive
     wherever some force command within the budget makes them so for OCHS's velocity
     command (spatial: some command inside the friction pyramid). The others are
     random frames with ``b_D = 0`` (:func:`_screened_frame`). With ``ascent_steps``
     (static) > 0, each random start whose velocity scores are not all positive is
     moved that many steps up them (:func:`_ascended_where_needed`), Adam's rate
-    ``ascent_rate``.
+    ``ascent_rate``. ``lazy_forces`` (static): :func:`_ochs_start`'s ``lazy``.
     """
     keys = jax.random.split(key, restarts)
     starts = jax.vmap(lambda k: _screened_frame(problem, k, SCREEN))(keys)
@@ -127,12 +134,41 @@ def initial_params(
         rest = jax.vmap(lambda start: _ascended_where_needed(problem, start, ascent_steps, ascent_rate))(rest)
         starts = jax.tree.map(lambda x, r: x.at[int(ochs_first):].set(r), starts, rest)
     if ochs_first:
-        baseline = ochs(problem).action
-        baseline = dataclasses.replace(baseline, b_D=_inside_budget(baseline.b_D, problem))
-        first = params_from_action(problem, baseline, keys[0])
-        first = _with_margin_force(problem, first)
+        first = _ochs_start(problem, keys[0], lazy_forces)
         starts = jax.tree.map(lambda s, f: s.at[0].set(f), starts, first)
     return starts
+
+
+def _ochs_start(problem: ActionProblem, key: Array, lazy: bool = True) -> ActionParams:
+    """OCHS's velocity command with the margin LP's force command where that margin is
+    positive (:func:`_with_margin_force`), else with OCHS's own (its force QP).
+
+    With ``lazy`` (static), each force command is computed only where it is used, by
+    a ``lax.cond``: a problem certified infeasible
+    (:func:`optimize.goal.forces_infeasible`) skips the margin LP, whose margin its
+    certificate bounds from above by a negative number, and one that takes the
+    margin LP's command skips OCHS's QP. That is for one problem's search: under
+    ``vmap`` both branches run anyway, so ``search_batch``'s starts pass
+    ``lazy=False`` and compute both (docs/optimize.md, "The OCHS start").
+    """
+    velocity = ochs_velocity_command(problem)
+    frame = params_from_action(problem, velocity, key)  # b_D = 0
+    chart = params_to_action(frame, problem)  # the frame's C and D; neither force command depends on b_D
+
+    def ochs_force() -> Array:
+        b_D = _inside_budget(with_qp_forces(problem, velocity, dict(friction_facets=FRICTION_FACETS), "all").action.b_D, problem)
+        # The generalized force D^T b_D in the frame's D (whose rows may differ from
+        # OCHS's by sign or order), as params_from_action carries it over.
+        return _force_parameter(chart.D @ (velocity.D.T @ b_D), problem.force_limit)
+
+    if not lazy:
+        take, margin_force = _margin_force(problem, chart)
+        return frame._replace(force=jnp.where(take, margin_force, ochs_force()))
+    no = jnp.zeros((), bool)
+    take, margin_force = jax.lax.cond(
+        forces_infeasible(problem), lambda: (no, frame.force), lambda: _margin_force(problem, chart)
+    )
+    return frame._replace(force=jax.lax.cond(take, lambda: margin_force, ochs_force))
 
 
 SCREEN = 8
@@ -228,13 +264,18 @@ def _with_margin_force(problem: ActionProblem, params: ActionParams) -> ActionPa
     velocity command (:func:`optimize.force.margin_force_command`), where that margin
     is positive; else unchanged. OCHS's own command meets its guards on its own force
     model, often exactly on a cone's edge (a score of 0 here)."""
-    action = params_to_action(params, problem)
+    take, force = _margin_force(problem, params_to_action(params, problem))
+    return params._replace(force=jnp.where(take, force, params.force))
+
+
+def _margin_force(problem: ActionProblem, action: Action) -> tuple[Array, Array]:
+    """Whether the margin LP's command for ``action``'s velocity command has a positive
+    margin (and is usable), and its force parameter (that of ``b_D = 0`` where not)."""
     limit = problem.force_limit
     inside = jnp.where(jnp.isfinite(limit), _START_BUDGET_SHARE * limit, jnp.inf)
     best = margin_force_command(problem.system, action, problem.min_normal_force, max_force=inside)
     take = (best.margin > 0) & best.in_equilibrium & jnp.all(jnp.isfinite(best.b_D))
-    force = _force_parameter(jnp.where(take, best.b_D, 0.0), limit)
-    return params._replace(force=jnp.where(take, force, params.force))
+    return take, _force_parameter(jnp.where(take, best.b_D, 0.0), limit)
 
 
 def _rescore_priority(problem: ActionProblem, solutions: Solution) -> Array:
@@ -533,7 +574,8 @@ def _search_one(
 
 @functools.partial(jax.jit, static_argnames=("restarts", "from_ochs"))
 def _batch_starts(problems: ActionProblem, keys: Array, restarts: int, from_ochs: bool) -> ActionParams:
-    return jax.vmap(lambda p, k: initial_params(p, k, restarts, from_ochs))(problems, keys)
+    # Not lazy: under vmap a lax.cond runs both branches anyway (_ochs_start).
+    return jax.vmap(lambda p, k: initial_params(p, k, restarts, from_ochs, lazy_forces=False))(problems, keys)
 
 
 @jax.jit

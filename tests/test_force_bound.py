@@ -222,6 +222,45 @@ def test_batch_lanes_skip_only_the_certified_problems(pair):
     np.testing.assert_array_equal(steps_on[[1, 3]], steps_off[[1, 3]])
 
 
+def test_ochs_start_computes_only_the_force_command_it_keeps():
+    """The search's OCHS start (``_ochs_start``) skips the margin LP on certified
+    problems and OCHS's force QP where it takes the LP's command: alone and under
+    ``vmap`` it equals computing both and choosing (as ``lazy=False`` does), and on
+    certified problems the LP's margin is indeed never positive."""
+    import dataclasses
+
+    from optimize._frames import params_from_action
+    from optimize.baselines import ochs
+    from optimize.search import _inside_budget, _margin_force, _ochs_start, _with_margin_force
+
+    def both(problem, key):
+        own = ochs(problem).action
+        own = dataclasses.replace(own, b_D=_inside_budget(own.b_D, problem))
+        start = params_from_action(problem, own, key)
+        return _with_margin_force(problem, start), _margin_force(problem, params_to_action(start, problem))[0]
+
+    problems = [p for p in draw(7, 2, 80) if (p.n_actuated, p.n_av) == (6, 1)][:12]
+    batch = batch_problems(problems, force_limit=100.0, min_normal_force=MIN_NORMAL)
+    keys = jax.random.split(jax.random.key(3), len(problems))
+    expected, took = jax.jit(jax.vmap(both))(batch, keys)
+    certified = np.asarray(jax.vmap(forces_infeasible)(batch))
+    took = np.asarray(took)
+    assert certified.any() and took.any() and not took.all(), (certified, took)  # both skips are exercised
+    assert not np.any(took & certified)
+    close = dict(rtol=1e-12, atol=1e-12)
+    # Batched as a batch, alone as alone: OCHS's force QP (qpax) itself can end on
+    # another point of a flat optimum under vmap than alone.
+    for lazy in (True, False):  # search_batch's starts compute both (lazy=False)
+        got_all = jax.jit(jax.vmap(lambda p, k: _ochs_start(p, k, lazy)))(batch, keys)
+        for got, want in zip(jax.tree.leaves(got_all), jax.tree.leaves(expected)):
+            np.testing.assert_allclose(np.asarray(got), np.asarray(want), **close)
+    new, old = jax.jit(_ochs_start), jax.jit(lambda p, k: both(p, k)[0])
+    for index in range(len(problems)):
+        problem = jax.tree.map(lambda x: x[index], batch)
+        for got, want in zip(jax.tree.leaves(new(problem, keys[index])), jax.tree.leaves(old(problem, keys[index]))):
+            np.testing.assert_allclose(np.asarray(got), np.asarray(want), err_msg=f"problem {index}", **close)
+
+
 def test_bound_rejects_too_few_spatial_facets():
     """Bad input is a one-line error naming the argument (a pyramid needs >= 3 facets)."""
     p = draw(4, 3, 1, fingers=(1,))[0]

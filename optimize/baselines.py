@@ -84,29 +84,29 @@ def _velocity_action(problem: ActionProblem, C_a: Array) -> Action:
     return Action(C=C, b_C=C @ problem.goal_velocity, D=D, b_D=jnp.zeros(n_af, dtype))
 
 
-def _complete(problem: ActionProblem, C_a: Array, guards: dict, force_objective: str = "command") -> Baseline:
-    """Action from actuated velocity rows ``C_a`` (:func:`_velocity_action`), QP forces."""
-    return with_qp_forces(problem, _velocity_action(problem, C_a), guards, force_objective)
-
-
-def with_qp_forces(problem: ActionProblem, action: Action, guards: dict, force_objective: str = "command") -> Baseline:
-    """``action`` with the baselines' force command (module docstring): the least-norm
-    ``b_D`` meeting ``guards`` (:func:`optimize.force.force_command`), or with
-    ``force_objective="all"`` OCHS's QP. Only ``action``'s ``C``, ``b_C``, ``D`` matter."""
+def with_qp_forces(
+    problem: ActionProblem, action: Action, friction_facets: int = FRICTION_FACETS, force_objective: str = "all"
+) -> Baseline:
+    """``action`` with a baseline's force command (module docstring): with
+    ``force_objective="all"`` (OCHS's defaults) OCHS's QP, minimizing ``|[lambda; f_a]|^2``;
+    with ``"command"`` (HS) the least-norm ``b_D`` meeting the guards
+    (:func:`optimize.force.force_command`). Only ``action``'s ``C``, ``b_C``, ``D`` matter."""
+    if force_objective not in ("all", "command"):
+        raise ValueError(f"force_objective: expected 'all' or 'command', got {force_objective!r}")
     system = problem.system
     n_af = problem.n_af
     C, D = action.C, action.D
     limit = problem.force_limit
     max_force = jnp.where(jnp.isfinite(limit), limit, 1e12)
-    command = force_command(system, action, min_normal_force=problem.min_normal_force, max_force=max_force, **guards)
+    command = force_command(system, action, min_normal_force=problem.min_normal_force, max_force=max_force, friction_facets=friction_facets)
     b_D = command.b_D
     if force_objective == "all" and n_af > 0:
-        b_D = _all_forces_qp(problem, action, command.b_D, max_force, guards)
+        b_D = _all_forces_qp(problem, action, command.b_D, max_force, friction_facets)
     action = Action(C=C, b_C=action.b_C, D=D, b_D=b_D)
     return Baseline(action=action, guards_met=command.feasible, cost=jnp.zeros((), C.dtype))
 
 
-def _all_forces_qp(problem: ActionProblem, action: Action, fallback: Array, max_force: Array, guards: dict) -> Array:
+def _all_forces_qp(problem: ActionProblem, action: Action, fallback: Array, max_force: Array, friction_facets: int) -> Array:
     """OCHS's force QP: minimize ``|lambda|^2 + |f_a|^2`` (least-norm solution, affine in
     ``b_D``) under the same guard rows as :func:`force_command`; ``fallback`` where the
     QP fails."""
@@ -120,7 +120,7 @@ def _all_forces_qp(problem: ActionProblem, action: Action, fallback: Array, max_
     gain = matrix_pinv[:, n : n + n_af]  # d x / d b_D
     Q = gain.T @ gain + 1e-9 * jnp.eye(n_af, dtype=gain.dtype)
     q = gain.T @ x0
-    rows = force_constraints(system, action, problem.min_normal_force, max_force=max_force, **guards)
+    rows = force_constraints(system, action, problem.min_normal_force, max_force=max_force, friction_facets=friction_facets)
     norm = jnp.maximum(jnp.linalg.norm(rows.rows, axis=1), 1e-12)
     G = jnp.where(rows.used[:, None], rows.rows / norm[:, None], 0.0)
     h = jnp.where(rows.used, rows.bound / norm, 1.0)
@@ -142,8 +142,8 @@ def hs(problem: ActionProblem, key: Array, starts: int = 3, friction_facets: int
       >>> from optimize.goal import make_problem
       >>> system, _ = jaxscore.builders.planar_block(alpha=0.0, p_x=0.0)
       >>> problem = make_problem(system, jnp.array([[1.0, 0, 0, 0, 0]]), jnp.array([1.0]))
-      >>> out = hs(problem, jax.random.key(0))
-      >>> [round(abs(float(x)), 3) for x in out.action.C[0, 3:]]  # the finger's x direction
+      >>> out = hs(problem, jax.random.key(0))  # 50 steps: the finger's x direction to ~3e-3
+      >>> [round(abs(float(x)), 2) for x in out.action.C[0, 3:]]
       [1.0, 0.0]
     """
     system = problem.system
@@ -178,7 +178,7 @@ def hs(problem: ActionProblem, key: Array, starts: int = 3, friction_facets: int
     ks, costs = jax.vmap(descend)(jax.random.split(key, starts))
     best = jnp.argmin(costs)
     C_a = (basis @ ks[best]).T
-    out = _complete(problem, C_a, dict(friction_facets=friction_facets))
+    out = with_qp_forces(problem, _velocity_action(problem, C_a), friction_facets, force_objective="command")
     return out._replace(cost=costs[best])
 
 
@@ -199,9 +199,7 @@ def ochs(problem: ActionProblem, friction_facets: int = FRICTION_FACETS, force_o
       >>> [round(abs(float(x)), 3) for x in ochs(problem).action.C[0, 3:]]
       [1.0, 0.0]
     """
-    if force_objective not in ("all", "command"):
-        raise ValueError(f"force_objective: expected 'all' or 'command', got {force_objective!r}")
-    return with_qp_forces(problem, ochs_velocity_command(problem), dict(friction_facets=friction_facets), force_objective)
+    return with_qp_forces(problem, ochs_velocity_command(problem), friction_facets, force_objective)
 
 
 def ochs_velocity_command(problem: ActionProblem) -> Action:

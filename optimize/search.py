@@ -78,7 +78,7 @@ from ._solve import (
     solution_of,
     solve,
 )
-from .baselines import FRICTION_FACETS, ochs_velocity_command, with_qp_forces
+from .baselines import ochs_velocity_command, with_qp_forces
 from ._velocity import slide_scores
 from .force import margin_force_command
 from .goal import ActionProblem, forces_infeasible
@@ -156,7 +156,7 @@ def _ochs_start(problem: ActionProblem, key: Array, lazy: bool = True) -> Action
     chart = params_to_action(frame, problem)  # the frame's C and D; neither force command depends on b_D
 
     def ochs_force() -> Array:
-        b_D = _inside_budget(with_qp_forces(problem, velocity, dict(friction_facets=FRICTION_FACETS), "all").action.b_D, problem)
+        b_D = _inside_budget(with_qp_forces(problem, velocity).action.b_D, problem)  # ochs(problem)'s forces
         # The generalized force D^T b_D in the frame's D (whose rows may differ from
         # OCHS's by sign or order), as params_from_action carries it over.
         return _force_parameter(chart.D @ (velocity.D.T @ b_D), problem.force_limit)

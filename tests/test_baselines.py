@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import jaxscore
-from optimize.baselines import hs, ochs
+from optimize.baselines import hs, ochs, ochs_velocity_command, with_qp_forces
 from optimize.goal import goal_inclusion, make_problem
 
 GOAL_X = jnp.array([[1.0, 0.0, 0.0, 0.0, 0.0]])
@@ -73,6 +73,24 @@ def test_ochs_general_branch_free_finger():
     np.testing.assert_allclose(out.action.b_D, [0.0], atol=1e-6)
 
 
-def test_bad_force_objective(block):
-    with pytest.raises(ValueError, match="^force_objective: expected 'all' or 'command'"):
-        ochs(block, force_objective="nope")
+@pytest.mark.parametrize("which", ["ochs", "with_qp_forces"])
+def test_bad_force_objective(block, which):
+    with pytest.raises(ValueError, match="^force_objective: expected 'all' or 'command', got 'nope'$"):
+        if which == "ochs":
+            ochs(block, force_objective="nope")
+        else:
+            with_qp_forces(block, ochs_velocity_command(block), force_objective="nope")
+
+
+@pytest.mark.parametrize("force_objective", ["all", "command"])
+def test_ochs_is_its_velocity_command_with_qp_forces(block, force_objective):
+    """OCHS's defaults are ``with_qp_forces``' defaults (what the search's OCHS start uses)."""
+    velocity = ochs_velocity_command(block)
+    np.testing.assert_array_equal(velocity.b_D, 0.0)
+    composed = with_qp_forces(block, velocity, force_objective=force_objective)
+    expected = ochs(block, force_objective=force_objective)
+    for got, want in zip(jax.tree.leaves(composed), jax.tree.leaves(expected)):
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
+    if force_objective == "all":
+        for got, want in zip(jax.tree.leaves(with_qp_forces(block, velocity)), jax.tree.leaves(ochs(block))):
+            np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)

@@ -10,6 +10,7 @@ import pytest
 import jaxscore
 from optimize.baselines import hs, ochs, ochs_velocity_command, with_qp_forces
 from optimize.goal import goal_inclusion, make_problem
+from optimize.random_problems import random_problem, to_problem
 
 GOAL_X = jnp.array([[1.0, 0.0, 0.0, 0.0, 0.0]])
 
@@ -73,24 +74,25 @@ def test_ochs_general_branch_free_finger():
     np.testing.assert_allclose(out.action.b_D, [0.0], atol=1e-6)
 
 
-@pytest.mark.parametrize("which", ["ochs", "with_qp_forces"])
-def test_bad_force_objective(block, which):
-    with pytest.raises(ValueError, match="^force_objective: expected 'all' or 'command', got 'nope'$"):
-        if which == "ochs":
-            ochs(block, force_objective="nope")
-        else:
-            with_qp_forces(block, ochs_velocity_command(block), force_objective="nope")
+def test_bad_force_objective(block):
+    message = "^force_objective: expected 'all' or 'command', got 'nope'$"
+    with pytest.raises(ValueError, match=message):
+        ochs(block, force_objective="nope")
+    with pytest.raises(ValueError, match=message):
+        with_qp_forces(block, ochs_velocity_command(block), force_objective="nope")
 
 
-@pytest.mark.parametrize("force_objective", ["all", "command"])
-def test_ochs_is_its_velocity_command_with_qp_forces(block, force_objective):
-    """OCHS's defaults are ``with_qp_forces``' defaults (what the search's OCHS start uses)."""
-    velocity = ochs_velocity_command(block)
+@pytest.mark.parametrize("d", [2, 3])
+def test_ochs_defaults_are_with_qp_forces_defaults(d):
+    """The search's OCHS start calls ``with_qp_forces`` with its defaults for ``ochs``'s
+    forces: those defaults must stay ``ochs``'s (objective; facets, which only spatial
+    cones have)."""
+    problem = to_problem(random_problem(np.random.default_rng(d), d, n_fingers=2), force_limit=50.0, min_normal_force=1.0)
+    velocity = ochs_velocity_command(problem)
     np.testing.assert_array_equal(velocity.b_D, 0.0)
-    composed = with_qp_forces(block, velocity, force_objective=force_objective)
-    expected = ochs(block, force_objective=force_objective)
-    for got, want in zip(jax.tree.leaves(composed), jax.tree.leaves(expected)):
+    composed = with_qp_forces(problem, velocity)
+    for got, want in zip(jax.tree.leaves(composed), jax.tree.leaves(ochs(problem))):
         np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
-    if force_objective == "all":
-        for got, want in zip(jax.tree.leaves(with_qp_forces(block, velocity)), jax.tree.leaves(ochs(block))):
-            np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
+    if d == 3:  # the facet count reaches the forces
+        coarse = with_qp_forces(problem, velocity, friction_facets=4)
+        assert float(jnp.max(jnp.abs(coarse.action.b_D - composed.action.b_D))) > 1e-9

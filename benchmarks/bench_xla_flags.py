@@ -47,6 +47,7 @@ def child(dims: int, group: tuple[int, int], crash_file: str) -> dict:
     jax.config.update("jax_enable_x64", True)
     import bench_optimize
     import bench_search_parts
+    import bench_search_pipeline
     from optimize._solve import default_solver
     from optimize.goal import forces_infeasible
 
@@ -79,13 +80,7 @@ def child(dims: int, group: tuple[int, int], crash_file: str) -> dict:
         def run_one():  # noqa: ANN202
             return single(problem, jax.random.key(0), restarts=RESTARTS, weights=bench_optimize.WEIGHTS, solver=solver)  # noqa: B023
 
-        jax.block_until_ready(run_one())
-        times = []
-        for _ in range(5):
-            start = time.perf_counter()
-            jax.block_until_ready(run_one())
-            times.append(time.perf_counter() - start)
-        alone.append(min(times))
+        alone.append(bench_search_pipeline._best_time(run_one, repeats=5)[1])
     return {
         "count": count,
         "batch_ms_per_problem": 1e3 * min(batch_times) / count,

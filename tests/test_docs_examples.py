@@ -11,9 +11,10 @@ import re
 import sys
 from pathlib import Path
 
-import jax
 import numpy as np
 import pytest
+
+from jaxscore.mjx import _standard_promotion
 
 ROOT = Path(__file__).resolve().parent.parent
 DOCS = ROOT / "docs"
@@ -52,7 +53,7 @@ def test_docs_example_runs(block: str, tmp_path, monkeypatch) -> None:
     monkeypatch.setattr(sys, "path", list(sys.path))  # examples may insert "tests"
     namespace: dict = {}
     # The user's default promotion rules (MJX's internals need them; the suite runs strict).
-    with jax.numpy_dtype_promotion("standard"), jax.numpy_rank_promotion("allow"):
+    with _standard_promotion():
         exec(compile(block, "docs example", "exec"), namespace)  # noqa: S102
         for claim in CLAIM.finditer(block):
             value = float(np.asarray(eval(claim["expression"], namespace)))  # noqa: S307

@@ -7,13 +7,14 @@ found by walking the packages, so a new example can't be left out of the suite.
 import contextlib
 import doctest
 import importlib
+import importlib.util
 import pkgutil
 
-import jax
 import pytest
 
 import jaxscore
 import optimize
+from jaxscore.mjx import _standard_promotion
 
 # MJX's internals rely on JAX's default promotion rules (the user's default; this
 # suite runs strict), as jaxscore.mjx's own functions arrange around their MJX calls.
@@ -47,9 +48,3 @@ def test_docstring_examples(name: str) -> None:
         result = doctest.testmod(module, optionflags=doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE)
     assert result.attempted > 0, f"{name} has no examples"
     assert result.failed == 0
-
-
-@contextlib.contextmanager
-def _standard_promotion():
-    with jax.numpy_dtype_promotion("standard"), jax.numpy_rank_promotion("allow"):
-        yield

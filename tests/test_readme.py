@@ -5,13 +5,15 @@ from pathlib import Path
 
 import jax
 
+from jaxscore.mjx import _standard_promotion
+
 
 def test_readme_example_runs():
     text = (Path(__file__).resolve().parent.parent / "README.md").read_text()
     blocks = re.findall(r"```python\n(.*?)```", text, flags=re.S)
     assert blocks, "README has no python example"
     namespace: dict = {}
-    with jax.numpy_dtype_promotion("standard"), jax.numpy_rank_promotion("allow"):
+    with _standard_promotion():
         exec(compile(blocks[0], "README.md", "exec"), namespace)  # noqa: S102
     assert namespace["batch"].crash.shape == (1000,)
     assert bool(jax.numpy.isfinite(namespace["d_slide_d_px"]))

@@ -14,9 +14,16 @@ It also keeps the batch's best S_crash per problem, so the report can say how fa
 each setting's results are from the default's (a flag that reorders a sum moves
 them by rounding).
 
+``--workload cli`` times the command line's subcommands in-process instead (the
+process's flags apply to all of them): ``score --json`` on 5000 mixed systems of 4
+shape groups and on 20000 planar blocks (an NPZ), ``sweep all`` (the README's main
+job) and ``optimize`` on its default example. Each runs once cold (no persistent
+cache: every program compiles) and then twice warm (the smaller time is kept).
+
 Usage::
 
     .venv/bin/python benchmarks/bench_xla_flags.py --rounds 2 --out benchmarks/results/xla_flags_cpu_d2
+    .venv/bin/python benchmarks/bench_xla_flags.py --workload cli --rounds 3 --out benchmarks/results/xla_flags_cpu_cli
 """
 
 from __future__ import annotations
@@ -92,14 +99,97 @@ def child(dims: int, group: tuple[int, int], crash_file: str) -> dict:
     }
 
 
+CLI_NPZ_BLOCKS = 20_000
+
+
+def child_cli(scratch: str) -> dict:
+    """The command line's subcommands, cold then warm, under the process's own ``XLA_FLAGS``."""
+    import contextlib
+    import io as std_io
+
+    sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "tests"))
+    import jax
+    from test_cli_score import _mixed_systems
+
+    from jaxscore import io
+    from jaxscore.cli import main as cli_main
+
+    json_path = os.path.join(scratch, "mixed.json")
+    with open(json_path, "w", encoding="utf-8") as handle:
+        json.dump(_mixed_systems(5000), handle)
+    npz_path = os.path.join(scratch, "blocks.npz")
+    jax.config.update("jax_enable_x64", True)  # the example's float64, as the CLI reads it
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    system, action = io.load_npz(os.path.join(root, "examples", "planar_block_sweep.npz"))
+    repeat = -(-CLI_NPZ_BLOCKS // len(np.asarray(system.mu)))
+    tile = lambda leaf: np.concatenate([np.asarray(leaf)] * repeat)[:CLI_NPZ_BLOCKS]  # noqa: E731
+    io.save_npz(npz_path, jax.tree.map(tile, system), jax.tree.map(tile, action))
+    tasks = {
+        "score_json_5000_mixed": ["score", "--json", json_path],
+        f"score_npz_{CLI_NPZ_BLOCKS}_blocks": ["score", "--json", npz_path],
+        "sweep_all": ["sweep", "all", "--out", os.path.join(scratch, "sweeps")],
+        "optimize_default": ["optimize", "--json"],
+    }
+    times = {}
+    for name, argv in tasks.items():
+        runs = []
+        for _ in range(3):
+            start = time.perf_counter()
+            with contextlib.redirect_stdout(std_io.StringIO()):
+                code = cli_main(argv)
+            runs.append(time.perf_counter() - start)
+            if code != 0:
+                raise SystemExit(f"jaxscore {' '.join(argv)}: exit {code}")
+        times[name] = {"cold_s": runs[0], "warm_s": min(runs[1:])}
+    return {"times": times, "load1": os.getloadavg()[0]}
+
+
+def main_cli(rounds: int, out: str | None) -> int:
+    """``--workload cli``: alternate the settings' child processes, then report warm ratios."""
+    runs = []
+    with tempfile.TemporaryDirectory() as scratch:
+        for round_index in range(rounds):
+            for flags in SETTINGS:
+                environment = dict(os.environ, XLA_FLAGS=flags)
+                command = [sys.executable, os.path.abspath(__file__), "--workload", "cli", "--child", scratch]
+                done = subprocess.run(command, env=environment, capture_output=True, text=True, check=True)
+                run = json.loads(done.stdout.strip().splitlines()[-1])
+                run.update(round=round_index, flags=flags or "(default)")
+                runs.append(run)
+                summary = ", ".join(f"{name} {t['warm_s']:.2f} s" for name, t in run["times"].items())
+                print(f"round {round_index} {run['flags']}: warm {summary}", flush=True)
+    names = list(runs[0]["times"])
+    lines = [f"{platform.machine()} cpus={os.cpu_count()}: jaxscore subcommands in-process, cold (no persistent cache) then "
+             "the smaller of 2 warm runs; each setting in its own process, settings alternating",
+             f"{'round':>5} {'XLA_FLAGS':36s} {'task':28s} {'cold s':>7} {'warm s':>7} {'warm ratio':>10} {'load1':>5}"]
+    for run in runs:
+        base = next(r for r in runs if r["round"] == run["round"] and r["flags"] == "(default)")
+        for name in names:
+            t = run["times"][name]
+            lines.append(f"{run['round']:>5} {run['flags']:36s} {name:28s} {t['cold_s']:7.2f} {t['warm_s']:7.2f} "
+                         f"{t['warm_s'] / base['times'][name]['warm_s']:10.2f} {run['load1']:5.1f}")
+    print("\n".join(lines))
+    if out:
+        from _results import write_results
+
+        write_results(out, {"workload": "cli", "runs": runs}, lines)
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--dims", type=int, default=2)
     parser.add_argument("--group", default="6,1", help="n_a,n_av of the shape group")
     parser.add_argument("--rounds", type=int, default=2)
     parser.add_argument("--out", default=None)
-    parser.add_argument("--child", default=None, help=argparse.SUPPRESS)  # a file for the child's S_crash
+    parser.add_argument("--workload", choices=("search", "cli"), default="search")
+    parser.add_argument("--child", default=None, help=argparse.SUPPRESS)  # a file for the child's S_crash (cli: a folder)
     args = parser.parse_args(argv)
+    if args.workload == "cli":
+        if args.child:
+            print(json.dumps(child_cli(args.child)))
+            return 0
+        return main_cli(args.rounds, args.out)
     group = tuple(int(x) for x in args.group.split(","))
     if args.child:
         print(json.dumps(child(args.dims, group, args.child)))

@@ -22,10 +22,15 @@ CLAIM = re.compile(r"^(?P<expression>[^#\n]+?)\s+# -> (?P<value>-?\d+\.(?P<digit
 SKETCH = "# Sketch (not run"
 
 
+def python_blocks(markdown: str) -> list[str]:
+    """The bodies of ``markdown``'s ```python blocks, in order (``test_readme.py`` uses it too)."""
+    return re.findall(r"```python\n(.*?)```", markdown, flags=re.S)
+
+
 def _blocks() -> list[tuple[str, int, str]]:
     found = []
     for path in sorted(DOCS.glob("*.md")):
-        for index, block in enumerate(re.findall(r"```python\n(.*?)```", path.read_text(), flags=re.S)):
+        for index, block in enumerate(python_blocks(path.read_text())):
             found.append((path.name, index, block))
     return found
 

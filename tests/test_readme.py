@@ -1,16 +1,16 @@
 """The README's Python example runs as written."""
 
-import re
 from pathlib import Path
 
 import jax
+from test_docs_examples import python_blocks
 
 from jaxscore.mjx import _standard_promotion
 
 
 def test_readme_example_runs():
     text = (Path(__file__).resolve().parent.parent / "README.md").read_text()
-    blocks = re.findall(r"```python\n(.*?)```", text, flags=re.S)
+    blocks = python_blocks(text)
     assert blocks, "README has no python example"
     namespace: dict = {}
     with _standard_promotion():

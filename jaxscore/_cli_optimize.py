@@ -157,6 +157,31 @@ def _negative_names(negative: np.ndarray, l: int) -> list[str]:
     return names
 
 
+HINT_RETRY_RESTARTS = 1024
+"""The second round's size the hint suggests: on the planar benchmark's guard misses
+681 and 697 it found all-positive actions the default 16 did not, in 4-7 s alone
+(``benchmarks/results/retry_misses_d2.txt``)."""
+
+
+def velocity_hint(status: int, negative: np.ndarray, contacts: int, retry_restarts: int) -> str | None:
+    """A next step for a search whose failing scores are all velocity scores, else ``None``.
+
+    ``S_crash`` and ``S_slide`` depend on the velocity command alone, and the commands
+    that make them positive can be a sliver of the chart that the second round's
+    starts rarely reach (docs/optimize.md, the guard target). ``negative`` is
+    :attr:`optimize.Solution.negative`; ``contacts`` its number of contacts.
+    """
+    from optimize._solve import RESULTS, negative_groups
+
+    if status != RESULTS.scores_negative or retry_restarts >= HINT_RETRY_RESTARTS:
+        return None
+    groups = negative_groups(np.asarray(negative), contacts)
+    if np.any(groups.engage) or np.any(groups.stick) or not (bool(groups.crash) or np.any(groups.slide)):
+        return None
+    return (f"only velocity scores are non-positive; --retry-restarts {HINT_RETRY_RESTARTS} searches many more "
+            "velocity commands (seconds) and may find an action with every score positive")
+
+
 def run(args: argparse.Namespace) -> int:
     jax.config.update("jax_enable_x64", True)
     from jaxscore import io
@@ -193,11 +218,13 @@ def run(args: argparse.Namespace) -> int:
         "steps": int(best.steps),
         "at_force_limit": [bool(x) for x in np.asarray(best.at_force_limit)],
         "at_min_normal_force": [bool(x) for x in np.asarray(best.at_min_normal_force)],
+        "hint": velocity_hint(status, np.asarray(best.negative), l, retry_restarts),
     }
     if args.json:
         print(json.dumps(result, indent=1))
         return 0
-    lines = [f"jaxscore optimize: {info['source']}", f"status: {message}", ""]
+    lines = [f"jaxscore optimize: {info['source']}", f"status: {message}"]
+    lines += [f"hint: {result['hint']}", ""] if result["hint"] else [""]
     action = best.action
     for name, matrix, rhs in (("C", action.C, action.b_C), ("D", action.D, action.b_D)):
         rhs_name = "b_" + name

@@ -22,6 +22,7 @@ def test_json_output_on_example_file(capsys):
     assert abs(abs(C[0, 3]) - 1.0) < 0.01  # pushes (nearly) horizontally
     assert out["scores"]["crash"] > 0.5
     assert all(v > 0 for v in out["scores"]["slide"][:2]) and out["scores"]["slide"][2] is None
+    assert out["hint"] is None
 
 
 def test_ascent_steps_option_reaches_the_search(capsys, monkeypatch):
@@ -75,6 +76,34 @@ def test_certified_infeasible_forces_are_reported(capsys, tmp_path):
     out = json.loads(capsys.readouterr().out)
     assert out["status"] == "forces_infeasible" and "non-positive: " in out["message"]
     assert out["goal_included"]
+    assert out["hint"] is None  # force scores fail: more velocity commands cannot help
+
+
+def _negative(contacts: int, crash: bool = False, engage=(), stick=(), slide=()) -> np.ndarray:
+    """``Solution.negative``'s layout: ``[crash, engage (l), stick (l), slide (l)]``."""
+    flags = np.zeros(1 + 3 * contacts, bool)
+    flags[0] = crash
+    for offset, indices in ((1, engage), (1 + contacts, stick), (1 + 2 * contacts, slide)):
+        flags[[offset + i for i in indices]] = True
+    return flags
+
+
+def test_velocity_hint_only_where_velocity_scores_alone_fail():
+    """The hint suggests a larger second round exactly where the failing scores are all
+    velocity scores (S_crash, S_slide) and the second round was smaller than it."""
+    from jaxscore._cli_optimize import HINT_RETRY_RESTARTS, velocity_hint
+    from optimize import RESULTS
+
+    failed = int(RESULTS.scores_negative)
+    for negative in (_negative(3, slide=[0]), _negative(3, crash=True), _negative(3, crash=True, slide=[0, 1])):
+        hint = velocity_hint(failed, negative, 3, 16)
+        assert hint is not None and f"--retry-restarts {HINT_RETRY_RESTARTS}" in hint
+    assert velocity_hint(failed, _negative(3, slide=[0]), 3, HINT_RETRY_RESTARTS) is None
+    assert velocity_hint(failed, _negative(3, slide=[0], stick=[2]), 3, 16) is None
+    assert velocity_hint(failed, _negative(3, engage=[1]), 3, 16) is None
+    assert velocity_hint(failed, _negative(3), 3, 16) is None
+    for status in (RESULTS.successful, RESULTS.max_steps_reached, RESULTS.forces_infeasible):
+        assert velocity_hint(int(status), _negative(3, slide=[0]), 3, 16) is None
 
 
 def test_table_output_bundled_block(capsys):

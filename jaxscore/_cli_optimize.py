@@ -163,20 +163,18 @@ HINT_RETRY_RESTARTS = 1024
 (``benchmarks/results/retry_misses_d2.txt``)."""
 
 
-def velocity_hint(status: int, negative: np.ndarray, contacts: int, retry_restarts: int) -> str | None:
+def velocity_hint(problem: Any, best: Any, retry_restarts: int) -> str | None:
     """A next step for a search whose failing scores are all velocity scores, else ``None``.
 
     ``S_crash`` and ``S_slide`` depend on the velocity command alone, and the commands
     that make them positive can be a sliver of the chart that the second round's
-    starts rarely reach (docs/optimize.md, the guard target). ``negative`` is
-    :attr:`optimize.Solution.negative`; ``contacts`` its number of contacts.
+    starts rarely reach (docs/optimize.md, the guard target). The criterion is the
+    second round's own (:func:`optimize.search._needs_retry`); the hint is given only
+    where that round was smaller than :data:`HINT_RETRY_RESTARTS`.
     """
-    from optimize._solve import RESULTS, negative_groups
+    from optimize.search import _needs_retry
 
-    if status != RESULTS.scores_negative or retry_restarts >= HINT_RETRY_RESTARTS:
-        return None
-    groups = negative_groups(np.asarray(negative), contacts)
-    if np.any(groups.engage) or np.any(groups.stick) or not (bool(groups.crash) or np.any(groups.slide)):
+    if retry_restarts >= HINT_RETRY_RESTARTS or not bool(_needs_retry(problem, best)):
         return None
     return (f"only velocity scores are non-positive; --retry-restarts {HINT_RETRY_RESTARTS} searches many more "
             "velocity commands (seconds) and may find an action with every score positive")
@@ -218,7 +216,7 @@ def run(args: argparse.Namespace) -> int:
         "steps": int(best.steps),
         "at_force_limit": [bool(x) for x in np.asarray(best.at_force_limit)],
         "at_min_normal_force": [bool(x) for x in np.asarray(best.at_min_normal_force)],
-        "hint": velocity_hint(status, np.asarray(best.negative), l, retry_restarts),
+        "hint": velocity_hint(problem, best, retry_restarts),
     }
     if args.json:
         print(json.dumps(result, indent=1))

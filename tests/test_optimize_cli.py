@@ -91,19 +91,33 @@ def _negative(contacts: int, crash: bool = False, engage=(), stick=(), slide=())
 def test_velocity_hint_only_where_velocity_scores_alone_fail():
     """The hint suggests a larger second round exactly where the failing scores are all
     velocity scores (S_crash, S_slide) and the second round was smaller than it."""
+    import types
+
+    import jax.numpy as jnp
+
+    import jaxscore
     from jaxscore._cli_optimize import HINT_RETRY_RESTARTS, velocity_hint
     from optimize import RESULTS
+    from optimize.goal import make_problem
 
-    failed = int(RESULTS.scores_negative)
-    for negative in (_negative(3, slide=[0]), _negative(3, crash=True), _negative(3, crash=True, slide=[0, 1])):
-        hint = velocity_hint(failed, negative, 3, 16)
-        assert hint is not None and f"--retry-restarts {HINT_RETRY_RESTARTS}" in hint
-    assert velocity_hint(failed, _negative(3, slide=[0]), 3, HINT_RETRY_RESTARTS) is None
-    assert velocity_hint(failed, _negative(3, slide=[0], stick=[2]), 3, 16) is None
-    assert velocity_hint(failed, _negative(3, engage=[1]), 3, 16) is None
-    assert velocity_hint(failed, _negative(3), 3, 16) is None
+    system, _ = jaxscore.builders.planar_block(alpha=0.0, p_x=0.0)
+    problem = make_problem(system, jnp.array([[1.0, 0, 0, 0, 0]]), jnp.array([1.0]))
+    contacts = problem.system.active.shape[-1]
+
+    def hint(status, retry_restarts=16, **negative):  # noqa: ANN001, ANN202
+        best = types.SimpleNamespace(status=jnp.asarray(int(status)), negative=jnp.asarray(_negative(contacts, **negative)))
+        return velocity_hint(problem, best, retry_restarts)
+
+    failed = RESULTS.scores_negative
+    for negative in (dict(slide=[0]), dict(crash=True), dict(crash=True, slide=[0, 1])):
+        text = hint(failed, **negative)
+        assert text is not None and f"--retry-restarts {HINT_RETRY_RESTARTS}" in text
+    assert hint(failed, HINT_RETRY_RESTARTS, slide=[0]) is None
+    assert hint(failed, slide=[0], stick=[2]) is None
+    assert hint(failed, engage=[1]) is None
+    assert hint(failed) is None
     for status in (RESULTS.successful, RESULTS.max_steps_reached, RESULTS.forces_infeasible):
-        assert velocity_hint(int(status), _negative(3, slide=[0]), 3, 16) is None
+        assert hint(status, slide=[0]) is None
 
 
 def test_table_output_bundled_block(capsys):

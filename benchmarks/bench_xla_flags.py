@@ -99,6 +99,13 @@ def child(dims: int, group: tuple[int, int], crash_file: str) -> dict:
     }
 
 
+def _run_child(arguments: list[str], flags: str) -> dict:
+    """This script as a child process with ``XLA_FLAGS=flags``; its last line of output, parsed."""
+    command = [sys.executable, os.path.abspath(__file__), *arguments]
+    done = subprocess.run(command, env=dict(os.environ, XLA_FLAGS=flags), capture_output=True, text=True, check=True)
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
 CLI_NPZ_BLOCKS = 20_000
 
 
@@ -107,7 +114,8 @@ def child_cli(scratch: str) -> dict:
     import contextlib
     import io as std_io
 
-    sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "tests"))
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    sys.path.insert(0, os.path.join(root, "tests"))
     import jax
     from test_cli_score import _mixed_systems
 
@@ -119,7 +127,6 @@ def child_cli(scratch: str) -> dict:
         json.dump(_mixed_systems(5000), handle)
     npz_path = os.path.join(scratch, "blocks.npz")
     jax.config.update("jax_enable_x64", True)  # the example's float64, as the CLI reads it
-    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     system, action = io.load_npz(os.path.join(root, "examples", "planar_block_sweep.npz"))
     repeat = -(-CLI_NPZ_BLOCKS // len(np.asarray(system.mu)))
     tile = lambda leaf: np.concatenate([np.asarray(leaf)] * repeat)[:CLI_NPZ_BLOCKS]  # noqa: E731
@@ -150,10 +157,7 @@ def main_cli(rounds: int, out: str | None) -> int:
     with tempfile.TemporaryDirectory() as scratch:
         for round_index in range(rounds):
             for flags in SETTINGS:
-                environment = dict(os.environ, XLA_FLAGS=flags)
-                command = [sys.executable, os.path.abspath(__file__), "--workload", "cli", "--child", scratch]
-                done = subprocess.run(command, env=environment, capture_output=True, text=True, check=True)
-                run = json.loads(done.stdout.strip().splitlines()[-1])
+                run = _run_child(["--workload", "cli", "--child", scratch], flags)
                 run.update(round=round_index, flags=flags or "(default)")
                 runs.append(run)
                 summary = ", ".join(f"{name} {t['warm_s']:.2f} s" for name, t in run["times"].items())
@@ -200,11 +204,7 @@ def main(argv: list[str] | None = None) -> int:
         for round_index in range(args.rounds):
             for setting_index, flags in enumerate(SETTINGS):
                 crash_file = os.path.join(scratch, f"crash_{round_index}_{setting_index}.npy")
-                environment = dict(os.environ, XLA_FLAGS=flags)
-                command = [sys.executable, os.path.abspath(__file__), "--dims", str(args.dims), "--group", args.group,
-                           "--child", crash_file]
-                done = subprocess.run(command, env=environment, capture_output=True, text=True, check=True)
-                run = json.loads(done.stdout.strip().splitlines()[-1])
+                run = _run_child(["--dims", str(args.dims), "--group", args.group, "--child", crash_file], flags)
                 run.update(round=round_index, flags=flags or "(default)", crash=np.load(crash_file).tolist())
                 runs.append(run)
                 print(f"round {round_index} {run['flags']}: batch {run['batch_ms_per_problem']:.2f} ms/problem, "

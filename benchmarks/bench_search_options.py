@@ -14,7 +14,12 @@ weights and solver), so the ratio holds on a machine whose speed drifts.
 * ``skip``: skipping the solves of problems whose forces are certified infeasible,
   ``skip_forces_infeasible=True`` against ``False``. Also counts the certified
   problems, and compares the best S_crash on them (the ranking's score with
-  ``w_crash`` dominant) with and without their solves.
+  ``w_crash`` dominant) with and without their solves;
+* ``margin``: not an option but a code path, the velocity margin ``min(S_crash,
+  S_slide)`` of the screening and the ascents with ``S_crash`` from the principal
+  angles (``optimize._objective.crash_from_angles``, the code) against the core's
+  ``jaxscore.crash_score`` (the code before the eighteenth session), swapped in by
+  :func:`_margin_variant`. Also compares the best S_crash of every problem.
 
 For each listed shape group: the batch time (median of ``--repeats``), the alone
 time of its first ``--single`` problems (median of 3 calls each, then the median
@@ -31,11 +36,14 @@ Usage::
         --guards benchmarks/results/optimize_cpu_d2 --out benchmarks/results/retry_cpu_d2
     .venv/bin/python benchmarks/bench_search_options.py --compare skip --dims 2 --groups all \
         --guards benchmarks/results/optimize_cpu_d2 --out benchmarks/results/skip_cpu_d2
+    .venv/bin/python benchmarks/bench_search_options.py --compare margin --dims 2 --groups all \
+        --guards benchmarks/results/optimize_cpu_d2 --out benchmarks/results/margin_cpu_d2
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import sys
 import time
@@ -51,6 +59,13 @@ from optimize._solve import default_solver  # noqa: E402
 from optimize.random_problems import batch_problems  # noqa: E402
 from optimize.search import RETRY_RESTARTS, _batch_forces_infeasible, _batch_needs_retry, search, search_batch  # noqa: E402
 from _results import write_results  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+
+from jaxscore._scores import crash_score  # noqa: E402
+from optimize._frames import params_to_action  # noqa: E402
+from optimize._velocity import slide_scores  # noqa: E402
+
+search_module = sys.modules["optimize.search"]  # `import optimize.search` gives the function
 
 
 def _seconds(fn) -> float:  # noqa: ANN001
@@ -59,8 +74,53 @@ def _seconds(fn) -> float:  # noqa: ANN001
     return time.perf_counter() - start
 
 
+def _core_velocity_margin(problem, params):  # noqa: ANN001, ANN202
+    """``optimize.search._velocity_margin`` as it was: ``S_crash`` from :func:`jaxscore.crash_score`."""
+    system = problem.system
+    action = params_to_action(params, problem)
+    sliding = system.sliding & system.active
+    slide = jnp.min(jnp.where(sliding, slide_scores(system, action, problem.natural_pinv, problem.natural_projector), jnp.inf))
+    return jnp.minimum(crash_score(system, action), slide)
+
+
+# The jitted entry points of optimize.search whose traces reach _velocity_margin, with
+# their static arguments: each variant gets its own jit of each (its own compile
+# cache), installed with the margin function while the variant runs.
+_MARGIN_ENTRIES = {
+    "_batch_starts": ("restarts", "from_ochs"),
+    "_batch_retry_starts": ("restarts", "ascent_steps"),
+    "_lane_needs_ascent": (),
+    "_ascend_lanes": ("steps",),
+}
+_MARGIN_FUNCTIONS = {True: search_module._velocity_margin, False: _core_velocity_margin}
+_MARGIN_JITS = {
+    on: {name: jax.jit(getattr(search_module, name).__wrapped__, static_argnames=static) for name, static in _MARGIN_ENTRIES.items()}
+    for on in (True, False)
+}
+
+
+@contextlib.contextmanager
+def _margin_variant(on: bool):  # noqa: ANN201
+    """Run ``optimize.search`` with the code's velocity margin (``on``) or the core's."""
+    saved = {name: getattr(search_module, name) for name in ("_velocity_margin", *_MARGIN_ENTRIES)}
+    search_module._velocity_margin = _MARGIN_FUNCTIONS[on]
+    for name, jitted in _MARGIN_JITS[on].items():
+        setattr(search_module, name, jitted)
+    try:
+        yield
+    finally:
+        for name, value in saved.items():
+            setattr(search_module, name, value)
+
+
+def _variant(args: argparse.Namespace, on: bool):  # noqa: ANN202
+    return _margin_variant(on) if args.compare == "margin" else contextlib.nullcontext()
+
+
 def settings(args: argparse.Namespace) -> dict[bool, dict]:
     """The option's keyword arguments, on (``True``) and off."""
+    if args.compare == "margin":
+        return {True: {}, False: {}}
     if args.compare == "rescore":
         return {True: dict(rescore=True), False: dict(rescore=False)}
     if args.compare == "retry":
@@ -78,15 +138,20 @@ def run_group(problems: list, args: argparse.Namespace, guards: np.ndarray | Non
     result: dict = {"count": count}
     batches, alone, crash = {}, {}, {}
     for on, options in settings(args).items():
-        batches[on] = lambda options=options: search_batch(
-            batch, jax.random.key(args.seed), restarts, WEIGHTS, solver, chunk_size=count, progress=False, **options
-        )
+        def run_batch(options=options, on=on):  # noqa: ANN001, ANN202
+            with _variant(args, on):
+                return search_batch(
+                    batch, jax.random.key(args.seed), restarts, WEIGHTS, solver, chunk_size=count, progress=False, **options
+                )
+
+        batches[on] = run_batch
 
         def one(p, k, options=options):  # noqa: ANN001, ANN202
             best = search(p, k, restarts, WEIGHTS, solver, **options)
             return best.scores, best.status
 
-        alone[on] = jax.jit(one).lower(first, keys[0]).compile()
+        with _variant(args, on):  # traced (and compiled) here
+            alone[on] = jax.jit(one).lower(first, keys[0]).compile()
         best = jax.block_until_ready(batches[on]())  # compiles the batch's parts
         positive = np.asarray(_summary(best.scores)["positive"])
         result[f"positive_{on}"] = int(positive.sum())
@@ -97,6 +162,10 @@ def run_group(problems: list, args: argparse.Namespace, guards: np.ndarray | Non
             result[f"guards_positive_{on}"] = int((positive & guards).sum())
     if guards is not None:
         result["guards"] = int(guards.sum())
+    if args.compare == "margin":
+        gap = crash[True] - crash[False]
+        result["crash_moved"] = int(np.sum(np.abs(gap) > 1e-9))
+        result["crash_gap_min"], result["crash_gap_max"] = float(gap.min()), float(gap.max())
     if args.compare == "skip":
         certified = np.asarray(_batch_forces_infeasible(batch))
         result["certified"] = int(certified.sum())
@@ -123,7 +192,7 @@ def run_group(problems: list, args: argparse.Namespace, guards: np.ndarray | Non
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--compare", choices=("rescore", "ascent", "retry", "skip"), default="rescore")
+    parser.add_argument("--compare", choices=("rescore", "ascent", "retry", "skip", "margin"), default="rescore")
     parser.add_argument("--ascent-steps", type=int, default=100, help="--compare ascent: the steps when on")
     parser.add_argument("--guards", default=None, help="bench_optimize.py --out prefix: count problems where a baseline met its guards")
     parser.add_argument("--dims", type=int, default=2)
@@ -144,6 +213,8 @@ def main(argv: list[str] | None = None) -> int:
         guards = np.asarray(data["hs3_guards_met"] | data["ochs_guards_met"])
         assert guards.shape == (offsets[-1],), (guards.shape, offsets[-1])
     option = {True: settings(args)[True], False: settings(args)[False]}
+    if args.compare == "margin":
+        option = {True: "S_crash of the velocity margin from crash_from_angles", False: "from jaxscore.crash_score"}
     lines = [f"d={args.dims}, {args.restarts} restarts; on: {option[True]}, off: {option[False]}, interleaved in one process;"
              f" load1 {os.getloadavg()[0]:.2f} at start",
              "n_a n_av problems | all positive on / off | where a baseline meets its guards: positive on / off of count"
@@ -161,18 +232,21 @@ def main(argv: list[str] | None = None) -> int:
         lines.append(f"{n_a:3d} {n_av:4d} {row['count']:8d} | {row['positive_True']} / {row['positive_False']} | {guarded}"
                      f" | {on:.2f} / {off:.2f} ({on / off:.2f}x) | {a_on:.1f} / {a_off:.1f} ({a_on / a_off:.2f}x)"
                      + (f" | retried {row['retried']}" if "retried" in row else "")
+                     + (f" | S_crash on - off: moved on {row['crash_moved']}, {row['crash_gap_min']:.1e} to {row['crash_gap_max']:.1e}"
+                        if "crash_moved" in row else "")
                      + (f" | certified {row['certified']}, S_crash on - off there: min {row['certified_crash_gap_min']:.2e},"
                         f" median {row['certified_crash_gap_median']:.2e}, {row['certified_crash_below_1e-3']} below -1e-3"
                         if "certified" in row else ""))
         print(lines[-1], flush=True)
     if len(rows) > 1:
         total = {k: sum(r[k] for r in rows) for k in rows[0]
-                 if k.startswith(("positive", "guards", "count", "retried")) or k in ("certified", "certified_crash_below_1e-3")}
+                 if k.startswith(("positive", "guards", "count", "retried")) or k in ("certified", "certified_crash_below_1e-3", "crash_moved")}
         weighted = {on: sum(r[f"batch_ms_per_problem_{on}"] * r["count"] for r in rows) / total["count"] for on in (True, False)}
         guarded = (f"{total['guards_positive_True']} / {total['guards_positive_False']} of {total['guards']}" if guards is not None else "-")
         lines.append(f"all  {total['count']:13d} | {total['positive_True']} / {total['positive_False']} | {guarded}"
                      f" | {weighted[True]:.2f} / {weighted[False]:.2f} ({weighted[True] / weighted[False]:.2f}x) | -"
                      + (f" | retried {total['retried']}" if "retried" in total else "")
+                     + (f" | S_crash moved on {total['crash_moved']}" if "crash_moved" in total else "")
                      + (f" | certified {total['certified']}, {total['certified_crash_below_1e-3']} with S_crash lower by"
                         " more than 1e-3" if "certified" in total else ""))
         print(lines[-1], flush=True)

@@ -126,6 +126,39 @@ def crash_surrogate(
     return squared / jnp.sqrt(jnp.sqrt(squared * squared + temperature * temperature))
 
 
+def crash_from_angles(C: Float[Array, "n_av n"], natural_projector: Float[Array, "n n"]) -> Float[Array, ""]:
+    """The exact ``S_crash`` of orthonormal ``C`` rows from the principal angles to
+    ``Row(N)``: ``sqrt(1 - sigma_max(C P))`` (module docstring, eq. 18), 0 where
+    ``n_av + rank N > n``.
+
+    For the search's screening and velocity ascent, which score many frames of one
+    problem: with ``P`` precomputed this is one ``n_av x n`` product and its
+    singular values, where :func:`jaxscore.crash_score` takes an SVD of ``N`` (for
+    ``P``) and of the ``(n_av + l d) x n`` matrix ``[C; P]`` per evaluation. The
+    two agree to rounding, within about ``eps / S_crash`` of each other (``1 -
+    sigma_max`` is formed to ``eps``); the reported scores stay the core's. Zero
+    ``S_crash`` gives a zero gradient (double ``where``), not ``inf``.
+
+    Examples:
+      >>> import jaxscore
+      >>> from jaxscore import _linalg
+      >>> from jaxscore._nominal import natural_constraint
+      >>> system, action = jaxscore.builders.planar_block(alpha=0.3, p_x=0.0)
+      >>> projector = _linalg.row_space_projector(natural_constraint(system))
+      >>> exact = float(jaxscore.crash_score(system, action))
+      >>> bool(abs(float(crash_from_angles(action.C, projector)) - exact) < 1e-12)
+      True
+    """
+    n = natural_projector.shape[0]
+    m = C.shape[0] + _linalg.rank_from_projector(natural_projector)
+    if C.shape[0] == 0:  # sigma_m of [P] alone: 1 where rank N >= 1
+        return jnp.where((m >= 1) & (m <= n), 1.0, 0.0).astype(natural_projector.dtype)
+    cosines = _linalg.singular_values(C @ natural_projector)  # cos of principal angles
+    squared = 1.0 - cosines[0]  # S_crash^2
+    positive = (squared > 0) & (m <= n)
+    return jnp.where(positive, jnp.sqrt(jnp.where(positive, squared, 1.0)), 0.0)
+
+
 def score_terms(action: Action, problem: ActionProblem, temperature: Array) -> ScoreTerms:
     """Scores and barrier arguments of an action (exact except ``S~_crash``).
 

@@ -59,11 +59,10 @@ import optax
 from jaxtyping import Array
 
 from jaxscore._batch import sharded_map
-from jaxscore._scores import crash_score
 from jaxscore._types import Action
 
 from ._frames import ActionParams, _force_parameter, block_mask, cayley, params_from_action, params_to_action, random_params
-from ._objective import Weights, crash_surrogate
+from ._objective import Weights, crash_from_angles, crash_surrogate
 from ._lanes import _take, solve_lanes
 from ._solve import (
     RESULTS,
@@ -200,7 +199,7 @@ def _velocity_margin(problem: ActionProblem, params: ActionParams) -> Array:
     action = params_to_action(params, problem)
     sliding = system.sliding & system.active
     slide = jnp.min(jnp.where(sliding, slide_scores(system, action, problem.natural_pinv, problem.natural_projector), jnp.inf))
-    return jnp.minimum(crash_score(system, action), slide)
+    return jnp.minimum(crash_from_angles(action.C, problem.natural_projector), slide)
 
 
 def _ascended_frame(problem: ActionProblem, start: ActionParams, steps: int, rate: float = _ASCENT_RATE) -> ActionParams:

@@ -9,7 +9,7 @@ import pytest
 
 import jaxscore
 from optimize._frames import ActionParams, params_from_action, params_to_action, random_params
-from optimize._objective import Weights, crash_surrogate, objective, terms_at
+from optimize._objective import Weights, crash_from_angles, crash_surrogate, objective, terms_at
 from optimize._solve import finish
 from optimize.goal import goal_inclusion, make_problem
 from optimize.random_problems import random_problem, to_problem
@@ -208,6 +208,72 @@ def test_crash_surrogate_never_positive_where_sigma_min_is_zero():
         assert float(crash_surrogate(system, C, t)) <= 0.0
         grad = jax.grad(lambda c: crash_surrogate(system, c, t))(C)
         assert np.all(np.isfinite(np.asarray(grad)))
+
+
+def _crash_reference(C, projector):
+    """numpy, from the definition (eq. 18): sigma_m([C; Row(N)]), m = n_av + rank N,
+    with Row(N) as its projector (the same Gram matrix); 0 unless 1 <= m <= n."""
+    n = projector.shape[0]
+    m = C.shape[0] + int(round(np.trace(projector)))
+    sigma = np.linalg.svd(np.concatenate([C, projector]), compute_uv=False)
+    return sigma[m - 1] if 1 <= m <= n else 0.0
+
+
+def test_crash_from_angles_matches_the_definition_on_random_subspaces():
+    rng = np.random.default_rng(5)
+    checked = 0
+    for n in (3, 6, 12):
+        for k in (1, 2, 3):
+            for r in range(0, n + 1, max(1, n // 4)):
+                for _ in range(8):
+                    basis = np.linalg.qr(rng.normal(size=(n, n)))[0]
+                    projector = basis[:, :r] @ basis[:, :r].T
+                    if r and rng.random() < 0.3:  # C partly inside Row(N): S_crash = 0
+                        C = np.linalg.qr(np.concatenate([basis[:, :1], rng.normal(size=(n, k - 1))], axis=1))[0][:, :k].T
+                    else:
+                        C = np.linalg.qr(rng.normal(size=(n, k)))[0].T
+                    ours = float(crash_from_angles(jnp.asarray(C), jnp.asarray(projector)))
+                    # sqrt(1 - cos) resolves S_crash to about sqrt(eps) near 0, eps / S_crash above.
+                    np.testing.assert_allclose(ours, _crash_reference(C, projector), atol=3e-8)
+                    checked += 1
+    assert checked > 300
+
+
+@pytest.mark.parametrize("d, n_fingers", [(2, 2), (3, 1)])
+def test_crash_from_angles_matches_the_core_on_random_frames(d, n_fingers):
+    problems = [to_problem(p) for p in _random_problems(4, d, n_fingers, seed=30 + d)]
+    stacked = jax.tree.map(lambda *x: jnp.stack(x), *problems)
+
+    def both(problem, key):
+        params = random_params(problem, key)
+        params = params._replace(skew=0.3 * jax.random.normal(jax.random.fold_in(key, 1), params.skew.shape))
+        action = params_to_action(params, problem)
+        return crash_from_angles(action.C, problem.natural_projector), jaxscore.crash_score(problem.system, action)
+
+    keys = jax.random.split(jax.random.key(d), (4, 64))
+    ours, core = jax.jit(jax.vmap(jax.vmap(both, in_axes=(None, 0))))(stacked, keys)
+    assert np.asarray(core).min() > 1e-6  # the test compares scores away from the kink at 0
+    # 1 - sigma_max is formed to about eps, so S_crash to about eps / S_crash.
+    ours, core = np.asarray(ours), np.asarray(core)
+    assert np.all(np.abs(ours - core) <= 1e-14 + 1e-10 * core + 8 * np.finfo(float).eps / core)
+
+
+def test_crash_from_angles_gradient():
+    problem = block_problem()
+    # Away from 0: d/dalpha of the exact score, against central differences.
+    def f(alpha):
+        C = jnp.stack([0.0, 0.0, 0.0, jnp.cos(alpha), jnp.sin(alpha)])[None, :]
+        return crash_from_angles(C, problem.natural_projector)
+
+    for alpha in (0.2, -0.7):
+        h = 1e-6
+        fd = (f(alpha + h) - f(alpha - h)) / (2 * h)
+        assert abs(float(fd)) > 1e-3
+        np.testing.assert_allclose(jax.grad(f)(alpha), fd, rtol=1e-6)
+        np.testing.assert_allclose(jax.jacfwd(f)(alpha), jax.jacrev(f)(alpha), rtol=1e-12)
+    # Pressing straight down (C in Row(N)): the score is 0 and the gradient finite.
+    assert float(f(jnp.pi / 2)) == 0.0
+    assert np.isfinite(float(jax.grad(f)(jnp.pi / 2)))
 
 
 def test_objective_gradient_matches_finite_differences():

@@ -8,6 +8,16 @@ screened random frames), the force certificate, the lanes (certified problems'
 lanes skipped), the exact scoring of every lane, the re-scored candidates, the
 best-of and the second round; then ``search_batch`` whole.
 
+Part 1b (eighteenth session): the starts' pieces, each its own compiled ``vmap`` over
+the group: OCHS's velocity command, its two force QPs (``with_qp_forces``: the
+guards' least-norm command, then OCHS's ``|[lambda; f_a]|^2`` QP), the margin LP of
+the OCHS start (``_margin_force``, with its chart) and the screening (``SCREEN``
+frames per random start, ``min(S_crash, S_slide)`` each). Then the lane pool of the
+uncertified problems segment by segment: time per segment at each pool width, and
+how many of the stepped slots did a step (the rest are lanes already done, or
+fillers), and the per-slot cost of ``segment`` plain solver steps without the pool
+(``vmap`` of a ``fori_loop``).
+
 Part 2 (the step): ``value_and_grad`` of the solver's loss, vmapped over 1000
 (problem, random start) pairs of the same group, with the four small factorizations
 of an evaluation in turn replaced by cheap stand-ins that are *not* equivalent
@@ -20,6 +30,7 @@ else in the step.
 Usage::
 
     .venv/bin/python benchmarks/bench_search_pipeline.py --dims 2 --group 6,1 --out benchmarks/results/search_pipeline_cpu_d2
+    .venv/bin/python benchmarks/bench_search_pipeline.py --dims 2 --group 9,1 --out benchmarks/results/search_pipeline_cpu_d2_g91
 """
 
 from __future__ import annotations
@@ -92,6 +103,73 @@ def pipeline(batch, count: int) -> tuple[dict, dict]:  # noqa: ANN001
     return times, counts
 
 
+def start_pieces(batch, count: int) -> dict[str, float]:  # noqa: ANN001
+    """Seconds of each piece of the starts over the group (Part 1b)."""
+    S = search_module
+    keys = jax.random.split(jax.random.key(0), count)
+    velocity_fn = jax.jit(jax.vmap(S.ochs_velocity_command))
+    velocity, velocity_s = _best_time(lambda: velocity_fn(batch))
+    qp = jax.jit(jax.vmap(lambda p, v: S.with_qp_forces(p, v).action.b_D))
+    margin = jax.jit(jax.vmap(lambda p, v, k: S._margin_force(p, frames.params_to_action(frames.params_from_action(p, v, k), p))))
+    screen = jax.jit(jax.vmap(lambda p, k: jax.vmap(lambda kk: S._screened_frame(p, kk, S.SCREEN))(jax.random.split(k, RESTARTS - 1))))
+    return {
+        "starts (all)": _best_time(lambda: S._batch_starts(batch, keys, RESTARTS, True))[1],
+        "OCHS velocity command": velocity_s,
+        "OCHS force QPs": _best_time(lambda: qp(batch, velocity))[1],
+        "margin LP (OCHS start)": _best_time(lambda: margin(batch, velocity, keys))[1],
+        f"screening ({RESTARTS - 1} x {S.SCREEN} frames)": _best_time(lambda: screen(batch, keys))[1],
+    }
+
+
+def lane_segments(batch, count: int) -> tuple[dict, float, int]:  # noqa: ANN001
+    """Part 1b's lane pool: per width, (segments, seconds, slot-steps stepped, lane steps
+    done); the plain steps' seconds per slot-step; the uncertified lanes."""
+    import optimize._lanes as lanes_module
+
+    S, weights, solver = search_module, bench_optimize.WEIGHTS, default_solver()
+    keys = jax.random.split(jax.random.key(0), count)
+    starts = S._batch_starts(batch, keys, RESTARTS, True)
+    skip = np.repeat(np.asarray(S._batch_forces_infeasible(batch)), RESTARTS)
+    lanes = jax.tree.map(lambda x: x.reshape((count * RESTARTS,) + x.shape[2:]), starts)
+    lane_problem = jnp.repeat(jnp.arange(count, dtype=jnp.int32), RESTARTS)
+    original = lanes_module._advance
+    log: list[tuple[int, float, int]] = []
+
+    def timed(states, slots, *rest, **options):  # noqa: ANN001, ANN202
+        before = np.asarray(states.step)[np.asarray(slots)]
+        start = time.perf_counter()
+        states, finished = original(states, slots, *rest, **options)
+        finished = np.asarray(finished)  # the host waits for the segment here, as solve_lanes does
+        seconds = time.perf_counter() - start
+        log.append((int(slots.shape[0]), seconds, int((np.asarray(states.step)[np.asarray(slots)] - before).sum())))
+        return states, finished
+
+    run = lambda: solve_lanes(batch, lane_problem, lanes, weights, solver, width=count * RESTARTS, skip=skip)  # noqa: E731
+    jax.block_until_ready(run())  # compiles every width
+    lanes_module._advance = timed
+    try:
+        jax.block_until_ready(run())
+    finally:
+        lanes_module._advance = original
+    by_width: dict[int, list] = {}
+    for width, seconds, stepped in log:
+        entry = by_width.setdefault(width, [0, 0.0, 0, 0])
+        entry[0] += 1
+        entry[1] += seconds
+        entry[2] += width * 5
+        entry[3] += stepped
+    live = np.flatnonzero(~skip)
+    states = lanes_module._init_lanes(batch, lane_problem[live], jax.tree.map(lambda x: x[live], lanes), weights, solver)
+    problems = jax.tree.map(lambda x: x[lane_problem[live]], batch)
+
+    @jax.jit
+    def plain(states, problems):  # noqa: ANN001, ANN202
+        return jax.vmap(lambda st, p: jax.lax.fori_loop(0, 5, lambda _, c: solver.step(c, p, weights), st))(states, problems)
+
+    _, plain_s = _best_time(lambda: plain(states, problems))
+    return by_width, plain_s / (live.size * 5), int(live.size)
+
+
 STAND_INS = ("singular values", "force eigh", "slide pinv", "cayley")
 
 
@@ -159,6 +237,18 @@ def main(argv: list[str] | None = None) -> int:
     lines.append(f"  {'sum of the pieces':22s} {1e3 * parts / count:6.2f} ms/problem")
     lines.append(f"  certified {counts['certified']}, lane steps {counts['lane_steps']}, re-scored {counts['rescored']}, "
                  f"retried {counts['retried']}")
+    pieces = start_pieces(batch, count)
+    lines.append("the starts' pieces over the group (Part 1b):")
+    for name, seconds in pieces.items():
+        lines.append(f"  {name:34s} {1e3 * seconds:7.1f} ms ({1e3 * seconds / count:5.2f} ms/problem)")
+    by_width, plain_slot_s, live = lane_segments(batch, count)
+    total = sum(entry[1] for entry in by_width.values())
+    lines.append(f"the lane pool ({live} uncertified lanes), {1e3 * total:.0f} ms in all:")
+    for width in sorted(by_width, reverse=True):
+        segments, seconds, slot_steps, stepped = by_width[width]
+        lines.append(f"  width {width:4d}: {segments:3d} segments, {1e3 * seconds:7.1f} ms, {1e6 * seconds / slot_steps:5.1f} us per slot-step,"
+                     f" {stepped} of {slot_steps} slot-steps stepped")
+    lines.append(f"  plain solver steps (vmap of fori_loop, no pool): {1e6 * plain_slot_s:.1f} us per slot-step")
     costs = step_costs(batch, count)
     lines.append("value_and_grad of the solver's loss, 1000 vmapped, us each (stand-ins are for timing only):")
     for name, micros in costs.items():
@@ -166,7 +256,9 @@ def main(argv: list[str] | None = None) -> int:
     lines.append(f"load1 at the end {os.getloadavg()[0]:.1f}")
     print("\n".join(lines))
     if args.out:
-        report = {"dims": args.dims, "group": list(key), "count": count, "seconds": times, "counts": counts, "step_us": costs}
+        report = {"dims": args.dims, "group": list(key), "count": count, "seconds": times, "counts": counts, "step_us": costs,
+                  "start_pieces_s": pieces, "lane_widths": {str(w): v for w, v in by_width.items()},
+                  "plain_step_us_per_slot": 1e6 * plain_slot_s}
         write_results(args.out, report, lines)
     return 0
 

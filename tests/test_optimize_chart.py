@@ -153,16 +153,26 @@ def _random_problems(count, d, n_fingers, seed):
     return found
 
 
+def _stacked_problems(count, d, n_fingers, seed):
+    """``count`` random problems (:func:`_random_problems`), leaves stacked on axis 0."""
+    problems = [to_problem(p) for p in _random_problems(count, d, n_fingers, seed)]
+    return jax.tree.map(lambda *x: jnp.stack(x), *problems)
+
+
+def _random_action(problem, key, spread=1.0):
+    """The action of a random chart point: a random frame moved by a random skew of scale ``spread``."""
+    params = random_params(problem, key)
+    params = params._replace(skew=spread * jax.random.normal(jax.random.fold_in(key, 1), params.skew.shape))
+    return params, params_to_action(params, problem)
+
+
 @pytest.mark.parametrize("d, n_fingers", [(2, 2), (3, 1)])
 def test_chart_realizes_goal_on_random_problems(d, n_fingers):
     """Every chart point with S_crash > 0 includes the goal (rank test and residual)."""
-    problems = [to_problem(p) for p in _random_problems(4, d, n_fingers, seed=10 + d)]
-    stacked = jax.tree.map(lambda *x: jnp.stack(x), *problems)
+    stacked = _stacked_problems(4, d, n_fingers, seed=10 + d)
 
     def check(problem, key):
-        params = random_params(problem, key)
-        params = params._replace(skew=jax.random.normal(jax.random.fold_in(key, 1), params.skew.shape))
-        action = params_to_action(params, problem)
+        params, action = _random_action(problem, key)
         included, gap, residual = goal_inclusion(problem.system, action, problem.goal_matrix, problem.goal_rhs)
         rows = jnp.concatenate([action.C, action.D])
         # What solve() returns for these parameters (its final bookkeeping, no loop).
@@ -171,7 +181,7 @@ def test_chart_realizes_goal_on_random_problems(d, n_fingers):
 
     keys = jax.random.split(jax.random.key(d), 4)
     included, gap, residual, crash, gram, solution = jax.jit(jax.vmap(check))(stacked, keys)
-    assert all(bool(p.goal_realizable) for p in problems)  # the generator redraws others
+    assert np.all(np.asarray(stacked.goal_realizable))  # the generator redraws others
     assert np.all(np.asarray(crash) > 1e-6), crash
     assert np.all(np.asarray(included)), (gap, residual)
     assert np.all(np.asarray(solution.goal_included)) and np.all(np.asarray(solution.goal_rank_gap) == 0)
@@ -241,13 +251,10 @@ def test_crash_from_angles_matches_the_definition_on_random_subspaces():
 
 @pytest.mark.parametrize("d, n_fingers", [(2, 2), (3, 1)])
 def test_crash_from_angles_matches_the_core_on_random_frames(d, n_fingers):
-    problems = [to_problem(p) for p in _random_problems(4, d, n_fingers, seed=30 + d)]
-    stacked = jax.tree.map(lambda *x: jnp.stack(x), *problems)
+    stacked = _stacked_problems(4, d, n_fingers, seed=30 + d)
 
     def both(problem, key):
-        params = random_params(problem, key)
-        params = params._replace(skew=0.3 * jax.random.normal(jax.random.fold_in(key, 1), params.skew.shape))
-        action = params_to_action(params, problem)
+        _, action = _random_action(problem, key, spread=0.3)
         return crash_from_angles(action.C, problem.natural_projector), jaxscore.crash_score(problem.system, action)
 
     keys = jax.random.split(jax.random.key(d), (4, 64))

@@ -233,12 +233,14 @@ def test_crash_from_angles_matches_the_definition_on_random_subspaces():
     rng = np.random.default_rng(5)
     checked = 0
     for n in (3, 6, 12):
-        for k in (1, 2, 3):
+        for k in (0, 1, 2, 3):  # k = 0: no velocity command, sigma_m of [P] alone
             for r in range(0, n + 1, max(1, n // 4)):
                 for _ in range(8):
                     basis = np.linalg.qr(rng.normal(size=(n, n)))[0]
                     projector = basis[:, :r] @ basis[:, :r].T
-                    if r and rng.random() < 0.3:  # C partly inside Row(N): S_crash = 0
+                    if k == 0:
+                        C = np.zeros((0, n))
+                    elif r and rng.random() < 0.3:  # C partly inside Row(N): S_crash = 0
                         C = np.linalg.qr(np.concatenate([basis[:, :1], rng.normal(size=(n, k - 1))], axis=1))[0][:, :k].T
                     else:
                         C = np.linalg.qr(rng.normal(size=(n, k)))[0].T
@@ -246,7 +248,7 @@ def test_crash_from_angles_matches_the_definition_on_random_subspaces():
                     # sqrt(1 - cos) resolves S_crash to about sqrt(eps) near 0, eps / S_crash above.
                     np.testing.assert_allclose(ours, _crash_reference(C, projector), atol=3e-8)
                     checked += 1
-    assert checked > 300
+    assert checked > 400
 
 
 @pytest.mark.parametrize("d, n_fingers", [(2, 2), (3, 1)])

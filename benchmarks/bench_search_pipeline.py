@@ -78,12 +78,11 @@ def pipeline(batch, count: int) -> tuple[dict, dict]:  # noqa: ANN001
     """Seconds per piece of the default lane schedule, and counts (certified, re-scored, retried)."""
     S, weights, solver = search_module, bench_optimize.WEIGHTS, default_solver()
     keys = jax.random.split(jax.random.key(0), count)
-    lane_problem = jnp.repeat(jnp.arange(count, dtype=jnp.int32), RESTARTS)
     times: dict[str, float] = {}
     starts, times["starts"] = _best_time(lambda: S._batch_starts(batch, keys, RESTARTS, True))
     certified, times["certificate"] = _best_time(lambda: S._batch_forces_infeasible(batch))
     skip = np.repeat(np.asarray(certified), RESTARTS)
-    lanes = jax.tree.map(lambda x: x.reshape((count * RESTARTS,) + x.shape[2:]), starts)
+    lanes, lane_problem = bench_search_parts.as_lanes(starts, count, RESTARTS)
     states, times["lanes"] = _best_time(lambda: solve_lanes(batch, lane_problem, lanes, weights, solver, width=count * RESTARTS, skip=skip))
     solutions, times["lane scoring"] = _best_time(lambda: S._lane_solutions(batch, lane_problem, states, weights))
     rescored, times["re-score"] = _best_time(lambda: S._rescored_lanes(batch, RESTARTS, solutions, weights))
@@ -130,8 +129,7 @@ def lane_segments(batch, count: int) -> tuple[dict, float, int]:  # noqa: ANN001
     keys = jax.random.split(jax.random.key(0), count)
     starts = S._batch_starts(batch, keys, RESTARTS, True)
     skip = np.repeat(np.asarray(S._batch_forces_infeasible(batch)), RESTARTS)
-    lanes = jax.tree.map(lambda x: x.reshape((count * RESTARTS,) + x.shape[2:]), starts)
-    lane_problem = jnp.repeat(jnp.arange(count, dtype=jnp.int32), RESTARTS)
+    lanes, lane_problem = bench_search_parts.as_lanes(starts, count, RESTARTS)
     original = lanes_module._advance
     log: list[tuple[int, float, int]] = []
 

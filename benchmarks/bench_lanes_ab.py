@@ -15,8 +15,13 @@ same lanes (the same starts, computed once) and are timed in turn, three times e
 :mod:`optimize._equilibrium` by an SVD of ``M = D_a P_a`` (before) and by an
 ``eigh`` of ``M M^T`` (now), both with :func:`optimize.default_solver`.
 
-A "before" objective is traced with the function it replaces patched into
-:mod:`optimize._objective`, so one process holds both.
+``--compare free`` (the nineteenth session's): the optimizer state over all of
+``ActionParams`` (before: the chart's constant ``base`` too, whose gradient is
+zero) and over ``(skew, force)`` alone (now, ``optimize._solve._free``). The two
+give bitwise the same lanes; the script checks that.
+
+A "before" objective or step is traced with the function it replaces patched into
+:mod:`optimize._objective` or :mod:`optimize._solve`, so one process holds both.
 
 Usage::
 
@@ -34,6 +39,7 @@ import numpy as np  # noqa: E402
 
 import bench_optimize  # noqa: E402  (beside this script)
 import optimize._objective as objective_module  # noqa: E402
+import optimize._solve as solve_module  # noqa: E402
 from bench_objective import svd_forces  # noqa: E402  (beside this script)
 from bench_search_parts import as_lanes, shape_group  # noqa: E402  (beside this script)
 from jaxscore._scores import slide_score  # noqa: E402
@@ -49,26 +55,42 @@ def _core_slide(system, action, natural_pinv, natural_projector):  # noqa: ANN00
     return slide_score(system, action)
 
 
+def _with_all(params, free):  # noqa: ANN001, ANN202
+    return free._replace(base=params.base)  # as the step kept base before
+
+
 def _variants(compare: str) -> dict:
-    """name -> (solver, {objective-module attribute: replacement while tracing})."""
+    """name -> (solver, {(module, attribute): replacement while tracing})."""
     # Distinct make_solver calls (keyword vs positional max_steps: separate cache
     # entries), so each variant compiles its own step.
     if compare == "slide":
         before_stopping = dict(_DEFAULT_STOPPING, feasibility_steps=100)
         return {
-            "before (core slide, feasibility 100)": (make_solver("lbfgs", max_steps=100, **before_stopping), {"slide_scores": _core_slide}),
+            "before (core slide, feasibility 100)": (
+                make_solver("lbfgs", max_steps=100, **before_stopping), {(objective_module, "slide_scores"): _core_slide}
+            ),
             "N+ slide, feasibility 100": (make_solver("lbfgs", 100, **before_stopping), {}),
             "N+ slide, feasibility 40 (new default)": (make_solver("lbfgs", 100, **_DEFAULT_STOPPING), {}),
         }
+    if compare == "free":
+        return {
+            "before (optimizer state over base too)": (
+                make_solver("lbfgs", max_steps=100, **_DEFAULT_STOPPING),
+                {(solve_module, "_free"): lambda params: params, (solve_module, "_with_free"): _with_all},
+            ),
+            "skew and force only (new)": (make_solver("lbfgs", 100, **_DEFAULT_STOPPING), {}),
+        }
     return {
-        "before (SVD of M)": (make_solver("lbfgs", max_steps=100, **_DEFAULT_STOPPING), {"least_norm_contact_forces": svd_forces}),
+        "before (SVD of M)": (
+            make_solver("lbfgs", max_steps=100, **_DEFAULT_STOPPING), {(objective_module, "least_norm_contact_forces"): svd_forces}
+        ),
         "eigh of M M^T (new)": (make_solver("lbfgs", 100, **_DEFAULT_STOPPING), {}),
     }
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--compare", choices=("slide", "forces"), default="forces")
+    parser.add_argument("--compare", choices=("slide", "forces", "free"), default="forces")
     args = parser.parse_args(argv)
     weights = bench_optimize.WEIGHTS
     variants = _variants(args.compare)
@@ -84,14 +106,14 @@ def main(argv: list[str] | None = None) -> int:
 
         finals = {}
         for name, (solver, patches) in variants.items():  # the first call compiles
-            originals = {attr: getattr(objective_module, attr) for attr in patches}
-            for attr, replacement in patches.items():
-                setattr(objective_module, attr, replacement)
+            originals = {(module, attr): getattr(module, attr) for module, attr in patches}
+            for (module, attr), replacement in patches.items():
+                setattr(module, attr, replacement)
             try:
                 finals[name] = run(solver)
             finally:
-                for attr, original in originals.items():
-                    setattr(objective_module, attr, original)
+                for (module, attr), original in originals.items():
+                    setattr(module, attr, original)
         times: dict = {name: [] for name in variants}
         for _ in range(3):
             for name, (solver, _) in variants.items():
@@ -109,6 +131,15 @@ def main(argv: list[str] | None = None) -> int:
             a, b = finals[names[0]], finals[names[1]]
             same_phase = np.mean(np.asarray(a.best_phase) == np.asarray(b.best_phase))
             print(f"   lanes ending in the same phase: {100 * same_phase:.1f} %; load1 {_load():.2f}", flush=True)
+        if args.compare == "free":  # bitwise the same lanes?
+            a, b = finals[names[0]], finals[names[1]]
+            fields = ("best_params", "best_value", "best_phase", "step", "params", "value", "done")
+            same = all(
+                np.array_equal(np.asarray(x), np.asarray(y))
+                for field in fields
+                for x, y in zip(jax.tree.leaves(getattr(a, field)), jax.tree.leaves(getattr(b, field)), strict=True)
+            )
+            print(f"   bitwise the same lanes ({', '.join(fields)}): {same}; load1 {_load():.2f}", flush=True)
     return 0
 
 

@@ -197,6 +197,18 @@ def _select(condition: Array, on_true: Any, on_false: Any) -> Any:
     return jax.tree.map(lambda a, b: jnp.where(condition, a, b), on_true, on_false)
 
 
+def _free(params: ActionParams) -> tuple[Array, Array]:
+    """The parameters the optimizer moves: ``skew`` and ``force``. ``base``, the chart's
+    constant centre, stays out of the optimizer state: its gradient is zero, so in
+    L-BFGS's memory it only added zeros to every inner product (81 of 170 entries per
+    pair at ``n_a = 9``), and to every select of the state."""
+    return params.skew, params.force
+
+
+def _with_free(params: ActionParams, free: tuple[Array, Array]) -> ActionParams:
+    return params._replace(skew=free[0], force=free[1])
+
+
 @functools.lru_cache(maxsize=None)
 def make_solver(
     method: str = "lbfgs",
@@ -281,7 +293,7 @@ def make_solver(
         phase = feasible(terms_at(params, problem, weights)).astype(jnp.int32)
         (value, (_, velocity_ok, _)), grad = value_and_grad(params, problem, weights, phase)
         with _optax_promotion():
-            opt_state = _strong(optimizer.init(params))
+            opt_state = _strong(optimizer.init(_free(params)))
         return SolveState(
             params=params,
             opt_state=opt_state,
@@ -303,8 +315,8 @@ def make_solver(
     def step(state: SolveState, problem: ActionProblem, weights: Weights) -> SolveState:
         phase = state.phase
 
-        def value_fn(p: ActionParams) -> Array:
-            return loss(p, problem, weights, phase)
+        def value_fn(free: tuple[Array, Array]) -> Array:
+            return loss(_with_free(state.params, free), problem, weights, phase)
 
         # Feasibility phase with the velocity scores (crash, slide) already positive:
         # fix the forces first and keep the velocity command (e.g. an OCHS start).
@@ -312,13 +324,13 @@ def make_solver(
         grad = state.grad._replace(skew=jnp.where(freeze, 0.0, state.grad.skew))
         with _optax_promotion():
             updates, opt_state = optimizer.update(
-                grad, state.opt_state, state.params, value=state.value, grad=grad, value_fn=value_fn
+                _free(grad), state.opt_state, _free(state.params), value=state.value, grad=_free(grad), value_fn=value_fn
             )
         # A refresh step (right after entering the barrier phase) only re-evaluates the
         # loss and gradient of the new phase at the current point.
         updates = jax.tree.map(lambda u: jnp.where(state.refresh, 0.0, state.scale * u), _finite(updates))
         opt_state = _select(state.refresh, state.opt_state, opt_state)
-        candidate = optax.apply_updates(state.params, updates)._replace(base=state.params.base)
+        candidate = _with_free(state.params, optax.apply_updates(_free(state.params), updates))
 
         # The one loss evaluation of the step (an L-BFGS line search adds its own).
         (candidate_value, (now_feasible, velocity_ok, barrier_loss)), candidate_grad = value_and_grad(
@@ -341,7 +353,7 @@ def make_solver(
         value = jnp.where(accept, candidate_value, state.value)
         value = jnp.where(enter, barrier_loss, value)
         with _optax_promotion():
-            fresh = optimizer.init(params)
+            fresh = optimizer.init(_free(params))
         opt_state = _select(enter, fresh, opt_state)
 
         better = (new_phase > state.best_phase) | ((new_phase == state.best_phase) & (value < state.best_value))

@@ -11,12 +11,13 @@ import functools
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optax
 import pytest
 
 import jaxscore
 from optimize._frames import ActionParams, params_to_action, random_params
 from optimize._objective import Weights, feasible, objective, terms_at
-from optimize._solve import RESULTS, default_solver, solve
+from optimize._solve import RESULTS, default_solver, make_solver, solve
 from optimize.goal import make_problem
 from optimize.search import search_batch
 
@@ -118,6 +119,33 @@ def test_barrier_keeps_scores_positive_and_step_never_recompiles():
     assert phases[0] == 0 or phases[-1] == 1
     assert phases[-1] == 1  # the feasibility phase found a start
     assert step._cache_size() == 1
+
+
+@pytest.mark.parametrize("method, options", [("lbfgs", {"linesearch_steps": 0}), ("lbfgs", {}), ("adam", {})])
+def test_optimizer_state_leaves_out_the_constant_chart_base(method, options):
+    # The chart's centre (base) has zero gradient: the optimizer moves skew and force
+    # only, and carries no memory for base (L-BFGS's memory is most of the state).
+    problem = block_problem()
+    solver = make_solver(method, max_steps=20, **options)
+    params = alpha_params(problem, 0.4, 5.0)
+    state = solver.init(params, problem, WEIGHTS)
+    step = jax.jit(solver.step)
+    for _ in range(6):
+        state = step(state, problem, WEIGHTS)
+        np.testing.assert_array_equal(state.params.base, params.base)
+    with_base = jax.eval_shape(lambda: _optimizer_of(method, options).init(params))
+    without = jax.eval_shape(lambda: _optimizer_of(method, options).init((params.skew, params.force)))
+    size = lambda tree: sum(int(np.prod(x.shape)) for x in jax.tree.leaves(tree))  # noqa: E731
+    assert size(state.opt_state) == size(without) < size(with_base)
+    assert int(state.step) == 6 and np.isfinite(float(state.value))
+
+
+def _optimizer_of(method, options):
+    """The optax transformation make_solver builds (its state's shapes only)."""
+    if method == "adam":
+        return optax.adam(optax.cosine_decay_schedule(0.05, 20))
+    linesearch = None if options.get("linesearch_steps") == 0 else optax.scale_by_zoom_linesearch(20)
+    return optax.lbfgs(memory_size=10, linesearch=linesearch)
 
 
 def test_degenerate_start_sigma_min_zero_and_statuses():

@@ -99,6 +99,7 @@ class SolveState(NamedTuple):
 
     params: ActionParams
     opt_state: Any
+    """optax's state over ``(skew, force)`` (:func:`_free`; ``base`` is constant)."""
     step: Int[Array, ""]
     phase: Int[Array, ""]
     """0 feasibility, 1 barrier."""

@@ -36,6 +36,7 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import inspect
 import os
 import platform
 import sys
@@ -74,8 +75,10 @@ def _best_time(fn, repeats: int = 3) -> tuple[object, float]:  # noqa: ANN001
     return out, min(times)
 
 
-def pipeline(batch, count: int) -> tuple[dict, dict]:  # noqa: ANN001
-    """Seconds per piece of the default lane schedule, and counts (certified, re-scored, retried)."""
+def pipeline(batch, count: int) -> tuple[dict, dict, tuple]:  # noqa: ANN001
+    """Seconds per piece of the default lane schedule; counts (certified, re-scored,
+    retried); and the lane pool's inputs ``(lane_problem, lanes, skip)`` for
+    :func:`lane_segments`."""
     S, weights, solver = search_module, bench_optimize.WEIGHTS, default_solver()
     keys = jax.random.split(jax.random.key(0), count)
     times: dict[str, float] = {}
@@ -99,7 +102,7 @@ def pipeline(batch, count: int) -> tuple[dict, dict]:  # noqa: ANN001
         "rescored": int(np.sum(priority.max(axis=1) > -np.inf)),
         "retried": int(np.sum(np.asarray(S._batch_needs_retry(batch, best)))),
     }
-    return times, counts
+    return times, counts, (lane_problem, lanes, skip)
 
 
 def start_pieces(batch, count: int) -> dict[str, float]:  # noqa: ANN001
@@ -120,16 +123,15 @@ def start_pieces(batch, count: int) -> dict[str, float]:  # noqa: ANN001
     }
 
 
-def lane_segments(batch, count: int) -> tuple[dict, float, int]:  # noqa: ANN001
-    """Part 1b's lane pool: per width, (segments, seconds, slot-steps stepped, lane steps
-    done); the plain steps' seconds per slot-step; the uncertified lanes."""
+def lane_segments(batch, lane_inputs: tuple) -> tuple[dict, float, int]:  # noqa: ANN001
+    """Part 1b's lane pool, on :func:`pipeline`'s ``lane_inputs``: per width, (segments,
+    seconds, slot-steps stepped, lane steps done); the plain steps' seconds per
+    slot-step; the uncertified lanes."""
     import optimize._lanes as lanes_module
 
-    S, weights, solver = search_module, bench_optimize.WEIGHTS, default_solver()
-    keys = jax.random.split(jax.random.key(0), count)
-    starts = S._batch_starts(batch, keys, RESTARTS, True)
-    skip = np.repeat(np.asarray(S._batch_forces_infeasible(batch)), RESTARTS)
-    lanes, lane_problem = bench_search_parts.as_lanes(starts, count, RESTARTS)
+    weights, solver = bench_optimize.WEIGHTS, default_solver()
+    lane_problem, lanes, skip = lane_inputs
+    segment = inspect.signature(solve_lanes).parameters["segment"].default  # the pool's steps per segment
     original = lanes_module._advance
     log: list[tuple[int, float, int]] = []
 
@@ -142,7 +144,7 @@ def lane_segments(batch, count: int) -> tuple[dict, float, int]:  # noqa: ANN001
         log.append((int(slots.shape[0]), seconds, int((np.asarray(states.step)[np.asarray(slots)] - before).sum())))
         return states, finished
 
-    run = lambda: solve_lanes(batch, lane_problem, lanes, weights, solver, width=count * RESTARTS, skip=skip)  # noqa: E731
+    run = lambda: solve_lanes(batch, lane_problem, lanes, weights, solver, width=int(lane_problem.shape[0]), skip=skip)  # noqa: E731
     jax.block_until_ready(run())  # compiles every width
     lanes_module._advance = timed
     try:
@@ -154,7 +156,7 @@ def lane_segments(batch, count: int) -> tuple[dict, float, int]:  # noqa: ANN001
         entry = by_width.setdefault(width, [0, 0.0, 0, 0])
         entry[0] += 1
         entry[1] += seconds
-        entry[2] += width * 5
+        entry[2] += width * segment
         entry[3] += stepped
     live = np.flatnonzero(~skip)
     states = lanes_module._init_lanes(batch, lane_problem[live], jax.tree.map(lambda x: x[live], lanes), weights, solver)
@@ -162,10 +164,10 @@ def lane_segments(batch, count: int) -> tuple[dict, float, int]:  # noqa: ANN001
 
     @jax.jit
     def plain(states, problems):  # noqa: ANN001, ANN202
-        return jax.vmap(lambda st, p: jax.lax.fori_loop(0, 5, lambda _, c: solver.step(c, p, weights), st))(states, problems)
+        return jax.vmap(lambda st, p: jax.lax.fori_loop(0, segment, lambda _, c: solver.step(c, p, weights), st))(states, problems)
 
     _, plain_s = _best_time(lambda: plain(states, problems))
-    return by_width, plain_s / (live.size * 5), int(live.size)
+    return by_width, plain_s / (live.size * segment), int(live.size)
 
 
 STAND_INS = ("singular values", "force eigh", "slide pinv", "cayley")
@@ -228,7 +230,7 @@ def main(argv: list[str] | None = None) -> int:
     count = len(problems)
     lines = [f"{platform.machine()} cpus={os.cpu_count()} load1={os.getloadavg()[0]:.1f} jax {jax.__version__}",
              f"d={args.dims} group n_a={key[0]} n_av={key[1]}: {count} problems x {RESTARTS} restarts (bench_optimize.py's draw)"]
-    times, counts = pipeline(batch, count)
+    times, counts, lane_inputs = pipeline(batch, count)
     parts = sum(seconds for name, seconds in times.items() if "whole" not in name)
     for name, seconds in times.items():
         lines.append(f"  {name:22s} {1e3 * seconds / count:6.2f} ms/problem")
@@ -239,7 +241,7 @@ def main(argv: list[str] | None = None) -> int:
     lines.append("the starts' pieces over the group (Part 1b):")
     for name, seconds in pieces.items():
         lines.append(f"  {name:34s} {1e3 * seconds:7.1f} ms ({1e3 * seconds / count:5.2f} ms/problem)")
-    by_width, plain_slot_s, live = lane_segments(batch, count)
+    by_width, plain_slot_s, live = lane_segments(batch, lane_inputs)
     total = sum(entry[1] for entry in by_width.values())
     lines.append(f"the lane pool ({live} uncertified lanes), {1e3 * total:.0f} ms in all:")
     for width in sorted(by_width, reverse=True):

@@ -129,6 +129,9 @@ class Solver(NamedTuple):
     init: Callable[[ActionParams, ActionProblem, Weights], SolveState]
     step: Callable[[SolveState, ActionProblem, Weights], SolveState]
     max_steps: int
+    optimizer: optax.GradientTransformationExtraArgs
+    """The optax transformation ``step`` applies to the free parameters ``(skew, force)``
+    (``SolveState.opt_state`` is its state)."""
 
 
 class Solution(NamedTuple):
@@ -323,9 +326,10 @@ def make_solver(
         # fix the forces first and keep the velocity command (e.g. an OCHS start).
         freeze = (phase == 0) & state.velocity_ok
         grad = state.grad._replace(skew=jnp.where(freeze, 0.0, state.grad.skew))
+        free_grad = _free(grad)
         with _optax_promotion():
             updates, opt_state = optimizer.update(
-                _free(grad), state.opt_state, _free(state.params), value=state.value, grad=_free(grad), value_fn=value_fn
+                free_grad, state.opt_state, _free(state.params), value=state.value, grad=free_grad, value_fn=value_fn
             )
         # A refresh step (right after entering the barrier phase) only re-evaluates the
         # loss and gradient of the new phase at the current point.
@@ -388,7 +392,7 @@ def make_solver(
             done=done & ~enter,
         )
 
-    return Solver(init=init, step=step, max_steps=int(max_steps))
+    return Solver(init=init, step=step, max_steps=int(max_steps), optimizer=optimizer)
 
 
 # The default stopping rules (docs/optimize.md, "Stopping"): a feasibility phase

@@ -11,7 +11,6 @@ import functools
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optax
 import pytest
 
 import jaxscore
@@ -133,19 +132,11 @@ def test_optimizer_state_leaves_out_the_constant_chart_base(method, options):
     for _ in range(6):
         state = step(state, problem, WEIGHTS)
         np.testing.assert_array_equal(state.params.base, params.base)
-    with_base = jax.eval_shape(lambda: _optimizer_of(method, options).init(params))
-    without = jax.eval_shape(lambda: _optimizer_of(method, options).init((params.skew, params.force)))
+    with_base = jax.eval_shape(lambda: solver.optimizer.init(params))
+    without = jax.eval_shape(lambda: solver.optimizer.init((params.skew, params.force)))
     size = lambda tree: sum(int(np.prod(x.shape)) for x in jax.tree.leaves(tree))  # noqa: E731
     assert size(state.opt_state) == size(without) < size(with_base)
     assert int(state.step) == 6 and np.isfinite(float(state.value))
-
-
-def _optimizer_of(method, options):
-    """The optax transformation make_solver builds (its state's shapes only)."""
-    if method == "adam":
-        return optax.adam(optax.cosine_decay_schedule(0.05, 20))
-    linesearch = None if options.get("linesearch_steps") == 0 else optax.scale_by_zoom_linesearch(20)
-    return optax.lbfgs(memory_size=10, linesearch=linesearch)
 
 
 def test_degenerate_start_sigma_min_zero_and_statuses():

@@ -2,7 +2,9 @@
 
 This machine's speed drifts by tens of percent within minutes, so two whole
 benchmark runs one after another do not compare. Here the variants solve the
-same lanes (the same starts, computed once) and are timed in turn, three times each.
+same lanes (the same starts, computed once) and are timed in turn, ``--rounds`` times
+each (3 by default); each variant's ratio to the first is also taken within each
+round (the rounds' ratios, then their median).
 
 ``--compare slide`` (the sixth session's two speed-ups):
 
@@ -91,6 +93,7 @@ def _variants(compare: str) -> dict:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--compare", choices=("slide", "forces", "free"), default="forces")
+    parser.add_argument("--rounds", type=int, default=3, help="timed rounds (each variant once per round)")
     args = parser.parse_args(argv)
     weights = bench_optimize.WEIGHTS
     variants = _variants(args.compare)
@@ -115,29 +118,34 @@ def main(argv: list[str] | None = None) -> int:
                 for (module, attr), original in originals.items():
                     setattr(module, attr, original)
         times: dict = {name: [] for name in variants}
-        for _ in range(3):
+        for _ in range(args.rounds):
             for name, (solver, _) in variants.items():
                 start = time.perf_counter()
                 run(solver)
                 times[name].append(time.perf_counter() - start)
-        print(f"d={d} n_a,n_av={key}, {count} problems x {RESTARTS} restarts, lanes only (starts shared), median of 3 interleaved:", flush=True)
-        base = np.median(times[next(iter(variants))])
+        print(f"d={d} n_a,n_av={key}, {count} problems x {RESTARTS} restarts, lanes only (starts shared), median of {args.rounds} interleaved:",
+              flush=True)
+        first = np.asarray(times[next(iter(variants))])
         for name in variants:
             steps = np.asarray(finals[name].step)
             median = np.median(times[name])
-            print(f"   {name:40s} {1e3 * median / count:6.1f} ms/problem  x{base / median:.2f}  mean lane steps {steps.mean():.1f}", flush=True)
+            ratios = first / np.asarray(times[name])  # within each round
+            print(f"   {name:40s} {1e3 * median / count:6.1f} ms/problem  x{np.median(first) / median:.2f}  mean lane steps {steps.mean():.1f}"
+                  f"  rounds x{' '.join(f'{r:.2f}' for r in ratios)} (median x{np.median(ratios):.2f})", flush=True)
         names = list(variants)
         if args.compare == "forces":  # same results? (the best phase of each lane, and its loss)
             a, b = finals[names[0]], finals[names[1]]
             same_phase = np.mean(np.asarray(a.best_phase) == np.asarray(b.best_phase))
             print(f"   lanes ending in the same phase: {100 * same_phase:.1f} %; load1 {_load():.2f}", flush=True)
         if args.compare == "free":  # bitwise the same lanes?
-            a, b = finals[names[0]], finals[names[1]]
             fields = ("best_params", "best_value", "best_phase", "step", "params", "value", "done")
             same = all(
                 np.array_equal(np.asarray(x), np.asarray(y))
+                for other in names[1:]
                 for field in fields
-                for x, y in zip(jax.tree.leaves(getattr(a, field)), jax.tree.leaves(getattr(b, field)), strict=True)
+                for x, y in zip(
+                    jax.tree.leaves(getattr(finals[names[0]], field)), jax.tree.leaves(getattr(finals[other], field)), strict=True
+                )
             )
             print(f"   bitwise the same lanes ({', '.join(fields)}): {same}; load1 {_load():.2f}", flush=True)
     return 0

@@ -6,7 +6,7 @@
 # (every shape group compiles the solver once per lane-pool width), so a first pass
 # compiles every group in parallel, one process each, into a persistent compilation
 # cache; the timed passes then run the groups one after another, loading from it.
-# Writes $OUT/optimize_gpu_d$DIMS_{lanes,chunks}.{json,txt} and logs.
+# Writes $OUT/optimize_gpu_d$DIMS_{lanes,chunks}.{json,txt} and logs; exits non-zero when a timed pass failed.
 set -u
 OUT=${OUT:-benchmarks/results/gpu_out}
 DIMS=${DIMS:-2}
@@ -39,11 +39,14 @@ for schedule in $SCHEDULES; do
 done
 wait
 echo "warm-up (parallel compile): $(( $(date +%s) - start )) s"
+status=0  # the timed passes' (a warm-up process may time out by design)
 for schedule in $SCHEDULES; do
   start=$(date +%s)
   timeout ${TIMED_TIMEOUT:-200} python3 benchmarks/bench_optimize.py --count "$COUNT" --dims "$DIMS" --schedule "$schedule" \
     --out "$OUT/optimize_gpu_d${DIMS}_${schedule}" $EXTRA_ARGS 2>&1 | grep -v Warning | tee "$OUT/timed_${schedule}.log"
-  echo "timed $schedule: $(( $(date +%s) - start )) s"
+  rc=${PIPESTATUS[0]}
+  echo "timed $schedule: $(( $(date +%s) - start )) s, rc $rc"
+  [ "$rc" -ne 0 ] && status=$rc
 done
 tail -n 3 /tmp/warm/log_*.txt >"$OUT/warm.log" 2>&1
-exit 0
+exit $status

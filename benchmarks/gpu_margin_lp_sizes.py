@@ -7,7 +7,11 @@ session), sizes 2 to 32 failed at run time with ``INVALID_ARGUMENT: Reshape inpu
 and output shapes must be the same, got 1 -> 1x16`` (or ``2 -> 2x2``, ``2 -> 2x4``,
 ``2 -> 2x8``), while sizes 1 and 97 ran; the same LP unbatched under ``jit``, and
 ``lax.map`` over it, ran too, and JAX 0.11.2 on this CPU ran the whole group.
-Results: ``benchmarks/results/gpu_h100_d3/margin_lp_sizes.txt``. Run there as::
+Results: ``benchmarks/results/gpu_h100_d3/margin_lp_sizes.txt``. An XLA dump
+(``XLA_FLAGS=--xla_dump_to=...``) showed Triton fusions holding the margin LP's
+right-hand side, a concatenation of a vector with a scalar; with that side built by
+a select and an optimization barrier before qpax (``optimize/force.py``, twenty-first
+session) every size ran there (``gpu_h100_d3_fixed/margin_lp_sizes.txt``). Run as::
 
     run(command="PYTHONPATH=/tmp/site:$PWD python3 benchmarks/gpu_margin_lp_sizes.py", carry=[".whl"])
 
@@ -33,7 +37,7 @@ def main() -> int:
     print(f"jax {jax.__version__} {jax.devices()}", flush=True)
     failed = 0
     for size in SIZES:
-        sub = jax.tree.map(lambda x: x[:size], batch)  # noqa: B023
+        sub = jax.tree.map(lambda x: x[:size], batch)
         try:
             jax.block_until_ready(margin(sub, jax.random.split(jax.random.key(0), size)))
             print(size, "ok", flush=True)

@@ -294,6 +294,12 @@ def force_constraints(
 def _qpax_solve(Q: Array, q: Array, G: Array, h: Array) -> tuple[Array, Array]:
     """qpax's interior point solve; returns ``(x, z)`` (possibly non-finite on failure)."""
     dtype = Q.dtype
+    # XLA's GPU compiler (JAX 0.11.2's CUDA build) failed to emit the Triton fusion
+    # that qpax's remove_inf_constraints forms when it fused the margin LP's h (a
+    # concatenation with a scalar) into it, for 2 to 32 problems under vmap
+    # (benchmarks/gpu_margin_lp_sizes.py). The barrier keeps the operands' producers
+    # out of qpax's fusions; it changes no value.
+    Q, q, G, h = jax.lax.optimization_barrier((Q, q, G, h))
     # qpax mixes Python ints/bools with arrays and relies on implicit rank promotion;
     # the project's strict settings would reject it, so relax them inside the call.
     with jax.numpy_dtype_promotion("standard"), jax.numpy_rank_promotion("allow"):
@@ -543,7 +549,11 @@ def _max_margin(
     n_x = rows.shape[1]
     augmented = jnp.concatenate([rows, weight[:, None]], axis=1)
     augmented = jnp.concatenate([augmented, jnp.zeros((1, n_x + 1), dtype).at[0, n_x].set(1.0)], axis=0)
-    right = jnp.concatenate([bound, cap[None]])
+    # bound with cap appended, by a select rather than a concatenation: XLA's GPU
+    # compiler (JAX 0.11.2's CUDA build) failed to emit the Triton fusion holding a
+    # concatenation of a vector with a scalar under vmap over 5 to 32 problems
+    # (benchmarks/gpu_margin_lp_sizes.py); same values.
+    right = jnp.where(jnp.arange(bound.shape[0] + 1) < bound.shape[0], jnp.pad(bound, (0, 1)), cap)
     unit_rows, scaled_bound, scale = _normalize(augmented, right, jnp.concatenate([used, jnp.ones(1, bool)]))
     reg = _PHASE1_REGULARIZATION
     linear = jnp.zeros(n_x + 1, dtype).at[n_x].set(-1.0)

@@ -19,12 +19,14 @@ round (the rounds' ratios, then their median).
 
 ``--compare free`` (the nineteenth session's): the optimizer state over all of
 ``ActionParams`` (before: the chart's constant ``base`` too, whose gradient is
-zero) and over ``(skew, force)`` alone (now, ``optimize._solve._free``). The two
-give bitwise the same lanes; the script checks that.
+zero) and over ``(skew, force)`` alone (the nineteenth session's ``_free``, patched
+in since the twenty-first's). The two give bitwise the same lanes; the script
+checks that.
 
-``--compare upper`` (a candidate, twentieth session; not in the library): L-BFGS
-on the strict upper triangle of ``skew`` (``v = sqrt(2) X_ij``, ``i < j``) instead
-of all of it. ``X`` stays antisymmetric from ``X = 0`` (its gradient is), and
+``--compare upper`` (twentieth session's candidate, in the library since the
+twenty-first): L-BFGS on all of ``skew`` (before, patched in) and on its strict
+upper triangle (now, ``optimize._solve._free``: ``v = (X_ij - X_ji) / sqrt(2)``,
+``i < j``). ``X`` stays antisymmetric from ``X = 0`` (its gradient is), and
 ``X -> v`` is an isometry of the antisymmetric matrices, which L-BFGS commutes
 with: the same iterates in exact arithmetic, with half the memory. The script
 reports how far the lanes moved by rounding.
@@ -44,7 +46,6 @@ import time
 import jax
 
 jax.config.update("jax_enable_x64", True)
-import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import bench_optimize  # noqa: E402  (beside this script)
@@ -69,17 +70,15 @@ def _with_all(params, free):  # noqa: ANN001, ANN202
     return free._replace(base=params.base)  # as the step kept base before
 
 
-def _upper_free(params):  # noqa: ANN001, ANN202
-    n = params.skew.shape[-1]
-    rows, cols = np.triu_indices(n, 1)
-    return np.sqrt(2.0) * params.skew[rows, cols], params.force
+def _whole_free(params):  # noqa: ANN001, ANN202
+    return params.skew, params.force  # the nineteenth session's _free: all of skew
 
 
-def _upper_with_free(params, free):  # noqa: ANN001, ANN202
-    n = params.skew.shape[-1]
-    rows, cols = np.triu_indices(n, 1)
-    upper = jnp.zeros((n, n), free[0].dtype).at[rows, cols].set(free[0])
-    return params._replace(skew=(upper - upper.T) / np.sqrt(2.0), force=free[1])
+def _whole_with_free(params, free):  # noqa: ANN001, ANN202
+    return params._replace(skew=free[0], force=free[1])
+
+
+WHOLE_SKEW = {(solve_module, "_free"): _whole_free, (solve_module, "_with_free"): _whole_with_free}
 
 
 def _variants(compare: str) -> dict:
@@ -101,15 +100,12 @@ def _variants(compare: str) -> dict:
                 make_solver("lbfgs", max_steps=100, **_DEFAULT_STOPPING),
                 {(solve_module, "_free"): lambda params: params, (solve_module, "_with_free"): _with_all},
             ),
-            "skew and force only (new)": (make_solver("lbfgs", 100, **_DEFAULT_STOPPING), {}),
+            "skew and force only": (make_solver("lbfgs", 100, **_DEFAULT_STOPPING), WHOLE_SKEW),
         }
     if compare == "upper":
         return {
-            "now (L-BFGS on all of skew)": (make_solver("lbfgs", max_steps=100, **_DEFAULT_STOPPING), {}),
-            "strict upper triangle (candidate)": (
-                make_solver("lbfgs", 100, **_DEFAULT_STOPPING),
-                {(solve_module, "_free"): _upper_free, (solve_module, "_with_free"): _upper_with_free},
-            ),
+            "before (L-BFGS on all of skew)": (make_solver("lbfgs", max_steps=100, **_DEFAULT_STOPPING), WHOLE_SKEW),
+            "strict upper triangle (new)": (make_solver("lbfgs", 100, **_DEFAULT_STOPPING), {}),
         }
     return {
         "before (SVD of M)": (
@@ -162,19 +158,17 @@ def main(argv: list[str] | None = None) -> int:
             print(f"   {name:40s} {1e3 * median / count:6.1f} ms/problem  x{np.median(first) / median:.2f}  mean lane steps {steps.mean():.1f}"
                   f"  rounds x{' '.join(f'{r:.2f}' for r in ratios)} (median x{np.median(ratios):.2f})", flush=True)
         names = list(variants)
+        a, b = finals[names[0]], finals[names[1]]
+        same_phase = np.asarray(a.best_phase) == np.asarray(b.best_phase)  # lane by lane
         if args.compare == "upper":  # how far rounding moved the lanes
-            a, b = finals[names[0]], finals[names[1]]
-            same_phase = np.asarray(a.best_phase) == np.asarray(b.best_phase)
             both = same_phase & (np.asarray(a.best_phase) == 1)
             gap = np.abs(np.asarray(a.best_value) - np.asarray(b.best_value))[both]
             same_steps = np.mean(np.asarray(a.step) == np.asarray(b.step))
             print(f"   lanes ending in the same phase: {100 * np.mean(same_phase):.1f} %, same steps {100 * same_steps:.1f} %;"
                   f" barrier-phase loss gap median {np.median(gap) if gap.size else 0:.1e}, max {np.max(gap) if gap.size else 0:.1e}"
                   f" ({gap.size} lanes); load1 {_load():.2f}", flush=True)
-        if args.compare == "forces":  # same results? (the best phase of each lane, and its loss)
-            a, b = finals[names[0]], finals[names[1]]
-            same_phase = np.mean(np.asarray(a.best_phase) == np.asarray(b.best_phase))
-            print(f"   lanes ending in the same phase: {100 * same_phase:.1f} %; load1 {_load():.2f}", flush=True)
+        if args.compare == "forces":  # same results? (the best phase of each lane)
+            print(f"   lanes ending in the same phase: {100 * np.mean(same_phase):.1f} %; load1 {_load():.2f}", flush=True)
         if args.compare == "free":  # bitwise the same lanes?
             fields = ("best_params", "best_value", "best_phase", "step", "params", "value", "done")
             same = all(

@@ -99,7 +99,7 @@ class SolveState(NamedTuple):
 
     params: ActionParams
     opt_state: Any
-    """optax's state over ``(skew, force)`` (:func:`_free`; ``base`` is constant)."""
+    """optax's state over :func:`_free`'s ``(v, force)`` (``base`` is constant)."""
     step: Int[Array, ""]
     phase: Int[Array, ""]
     """0 feasibility, 1 barrier."""
@@ -130,7 +130,7 @@ class Solver(NamedTuple):
     step: Callable[[SolveState, ActionProblem, Weights], SolveState]
     max_steps: int
     optimizer: optax.GradientTransformationExtraArgs
-    """The optax transformation ``step`` applies to the free parameters ``(skew, force)``
+    """The optax transformation ``step`` applies to the free coordinates ``(v, force)`` of :func:`_free`
     (``SolveState.opt_state`` is its state)."""
 
 
@@ -202,15 +202,28 @@ def _select(condition: Array, on_true: Any, on_false: Any) -> Any:
 
 
 def _free(params: ActionParams) -> tuple[Array, Array]:
-    """The parameters the optimizer moves: ``skew`` and ``force``. ``base``, the chart's
-    constant centre, stays out of the optimizer state: its gradient is zero, so in
-    L-BFGS's memory it only added zeros to every inner product (81 of 170 entries per
-    pair at ``n_a = 9``), and to every select of the state."""
-    return params.skew, params.force
+    """The coordinates the optimizer moves: ``skew``'s strict upper triangle and ``force``.
+
+    ``base``, the chart's constant centre, stays out (its gradient is zero). Of
+    ``skew`` = ``X`` only ``A = X - X^T`` reaches the action (:func:`optimize._frames.frame`),
+    so the optimizer moves ``v_ij = (X_ij - X_ji) / sqrt(2)``, ``i < j``, and
+    :func:`_with_free` rebuilds the antisymmetric ``X = (V - V^T) / sqrt(2)``, which
+    keeps ``A``. That map is an isometry from antisymmetric ``X`` onto ``v``, and the
+    loss's gradient in ``X`` is antisymmetric, so the same formula maps gradients, and
+    L-BFGS's iterates are those it took over all of ``X`` (which stays antisymmetric
+    from 0), with half the memory: its inner products are most of a lane's step
+    (docs/optimize.md, "What a lane costs").
+    """
+    rows, cols = np.triu_indices(params.skew.shape[-1], 1)
+    return (params.skew[rows, cols] - params.skew[cols, rows]) / np.sqrt(2.0), params.force
 
 
 def _with_free(params: ActionParams, free: tuple[Array, Array]) -> ActionParams:
-    return params._replace(skew=free[0], force=free[1])
+    """``params`` with the coordinates of :func:`_free` replaced by ``free``."""
+    n = params.skew.shape[-1]
+    rows, cols = np.triu_indices(n, 1)
+    upper = jnp.zeros((n, n), free[0].dtype).at[rows, cols].set(free[0])
+    return params._replace(skew=(upper - upper.T) / np.sqrt(2.0), force=free[1])
 
 
 @functools.lru_cache(maxsize=None)

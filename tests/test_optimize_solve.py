@@ -16,8 +16,10 @@ import pytest
 import jaxscore
 from optimize._frames import ActionParams, params_to_action, random_params
 from optimize._objective import Weights, feasible, objective, terms_at
+from optimize import _solve as solve_module
 from optimize._solve import RESULTS, default_solver, make_solver, solve
 from optimize.goal import make_problem
+from optimize.random_problems import random_problem, to_problem
 from optimize.search import search_batch
 
 GOAL_X = jnp.array([[1.0, 0.0, 0.0, 0.0, 0.0]])
@@ -122,8 +124,9 @@ def test_barrier_keeps_scores_positive_and_step_never_recompiles():
 
 @pytest.mark.parametrize("method, options", [("lbfgs", {"linesearch_steps": 0}), ("lbfgs", {}), ("adam", {})])
 def test_optimizer_state_leaves_out_the_constant_chart_base(method, options):
-    # The chart's centre (base) has zero gradient: the optimizer moves skew and force
-    # only, and carries no memory for base (L-BFGS's memory is most of the state).
+    # The chart's centre (base) has zero gradient: the optimizer moves skew's strict
+    # upper triangle (only X - X^T reaches the action) and force, and carries no
+    # memory for base or skew's other half (L-BFGS's memory is most of the state).
     problem = block_problem()
     solver = make_solver(method, max_steps=20, **options)
     params = alpha_params(problem, 0.4, 5.0)
@@ -133,10 +136,34 @@ def test_optimizer_state_leaves_out_the_constant_chart_base(method, options):
         state = step(state, problem, WEIGHTS)
         np.testing.assert_array_equal(state.params.base, params.base)
     with_base = jax.eval_shape(lambda: solver.optimizer.init(params))
-    without = jax.eval_shape(lambda: solver.optimizer.init((params.skew, params.force)))
+    whole_skew = jax.eval_shape(lambda: solver.optimizer.init((params.skew, params.force)))
+    n_a = params.skew.shape[0]
+    upper = jax.eval_shape(lambda: solver.optimizer.init((jnp.zeros(n_a * (n_a - 1) // 2), params.force)))
     size = lambda tree: sum(int(np.prod(x.shape)) for x in jax.tree.leaves(tree))  # noqa: E731
-    assert size(state.opt_state) == size(without) < size(with_base)
+    assert size(state.opt_state) == size(upper) < size(whole_skew) < size(with_base)
+    skew = np.asarray(state.params.skew)
+    np.testing.assert_allclose(skew, -skew.T, atol=0)  # the optimizer's skew stays antisymmetric
     assert int(state.step) == 6 and np.isfinite(float(state.value))
+
+
+def test_free_coordinates_keep_the_action_and_carry_its_gradient():
+    # _free / _with_free: v = (X_ij - X_ji) / sqrt(2) over i < j. Rebuilding X from v
+    # keeps A = X - X^T (so the action), even from a non-antisymmetric X, and the
+    # gradient in v is _free of the gradient in X (an isometry on antisymmetric X).
+    problem = to_problem(random_problem(np.random.default_rng(3), 3, 2), force_limit=20.0)
+    n_a = problem.system.n_actuated
+    params = random_params(problem, jax.random.key(2))
+    params = params._replace(skew=0.3 * jax.random.normal(jax.random.key(4), (n_a, n_a)))
+    rebuilt = solve_module._with_free(params, solve_module._free(params))
+    for a, b in zip(jax.tree.leaves(params_to_action(params, problem)), jax.tree.leaves(params_to_action(rebuilt, problem))):
+        np.testing.assert_allclose(a, b, atol=1e-13)
+    assert solve_module._free(params)[0].shape == (n_a * (n_a - 1) // 2,)
+
+    weights = jax.random.normal(jax.random.key(5), (problem.n_av, problem.system.n))
+    value = lambda p: jnp.sum(weights * params_to_action(p, problem).C)  # noqa: E731
+    by_x = solve_module._free(jax.grad(value)(rebuilt))
+    by_v = jax.grad(lambda free: value(solve_module._with_free(rebuilt, free)))(solve_module._free(rebuilt))
+    np.testing.assert_allclose(by_v[0], by_x[0], rtol=1e-12, atol=1e-13)
 
 
 def test_degenerate_start_sigma_min_zero_and_statuses():

@@ -212,7 +212,7 @@ def _free(params: ActionParams) -> tuple[Array, Array]:
     loss's gradient in ``X`` is antisymmetric, so the same formula maps gradients, and
     L-BFGS's iterates are those it took over all of ``X`` (which stays antisymmetric
     from 0), with half the memory: its inner products are most of a lane's step
-    (docs/optimize.md, "What a lane costs").
+    (docs/optimize.md, Benchmark: "L-BFGS on the strict upper triangle").
     """
     rows, cols = np.triu_indices(params.skew.shape[-1], 1)
     return (params.skew[rows, cols] - params.skew[cols, rows]) / np.sqrt(2.0), params.force

@@ -87,7 +87,7 @@ def _core_velocity_margin(problem, params):  # noqa: ANN001, ANN202
 # their static arguments: each variant gets its own jit of each (its own compile
 # cache), installed with the margin function while the variant runs.
 _MARGIN_ENTRIES = {
-    "_batch_starts": ("restarts", "from_ochs"),
+    "_batch_frames": ("restarts", "from_ochs"),
     "_batch_retry_starts": ("restarts", "ascent_steps"),
     "_lane_needs_ascent": (),
     "_ascend_lanes": ("steps",),

@@ -39,6 +39,17 @@ def _take(tree: Any, index: Array) -> Any:
     return jax.tree.map(lambda x: x[index], tree)
 
 
+# The host-side glue between compiled calls, compiled too: eagerly, a gather or
+# scatter is one dispatch per leaf (a Solution has dozens), about 20 ms a batch.
+_gather = jax.jit(_take)
+
+
+@jax.jit
+def _scatter(tree: Any, index: Array, values: Any) -> Any:
+    """``tree`` with rows ``index`` replaced by ``values`` (every leaf)."""
+    return jax.tree.map(lambda x, v: x.at[index].set(v), tree, values)
+
+
 @functools.partial(jax.jit, static_argnames=("solver",))
 def _init_lanes(problems: ActionProblem, lane_problem: Array, starts: ActionParams, weights: Weights, solver: Solver) -> SolveState:
     return jax.vmap(lambda index, start: solver.init(start, _take(problems, index), weights))(lane_problem, starts)
@@ -99,40 +110,38 @@ def solve_lanes(
         # Marked done in the pool too, so a skipped lane used as a filler slot stays a no-op.
         states = states._replace(done=states.done | jnp.asarray(skip))
     done = np.array(_finished(states, solver))  # a writable copy
-    waiting = [int(i) for i in np.flatnonzero(~done)]
-    width = max(1, min(width, len(waiting))) if waiting else 0
+    waiting = np.flatnonzero(~done)  # in lane order; handed out from the front
+    width = max(1, min(width, waiting.size)) if waiting.size else 0
     bar = None
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=count, initial=count - len(waiting), file=sys.stderr, desc="optimize", unit="lane")
+        bar = tqdm(total=count, initial=count - waiting.size, file=sys.stderr, desc="optimize", unit="lane")
     # Slot -> lane; a slot without a waiting lane repeats a finished one (a no-op).
-    slots = waiting[:width]
+    # The bookkeeping is numpy on the host: a Python loop over the slots cost about
+    # 5 % of a planar batch.
+    slots = waiting[:width].astype(np.int32)
     waiting = waiting[width:]
-    running = len(slots)
+    running = slots.size
     while running:
-        slots_array = jnp.asarray(slots, jnp.int32)
-        states, finished = _advance(states, slots_array, problems, lane_problem, weights, solver, segment)
+        # A copy: slots changes below, and on the CPU jax may alias a numpy argument.
+        states, finished = _advance(states, slots.copy(), problems, lane_problem, weights, solver, segment)
         finished = np.asarray(finished)
-        running = 0
-        for slot, lane_done in enumerate(finished):
-            if lane_done:
-                if bar is not None and not done[slots[slot]]:
-                    bar.update(1)
-                done[slots[slot]] = True
-                if waiting:
-                    slots[slot] = waiting.pop(0)
-                    running += 1
-            else:
-                running += 1
-        if not waiting and running and running <= width // 2 and width // 2 >= min_width:
+        if bar is not None:
+            bar.update(int(np.sum(finished & ~done[slots])))  # a filler's lane is already done
+        done[slots[finished]] = True
+        free = np.flatnonzero(finished)[: waiting.size]  # the first finished slots take the next lanes
+        slots[free] = waiting[: free.size]
+        waiting = waiting[free.size :]
+        running = int(np.sum(~finished)) + free.size
+        if not waiting.size and running and running <= width // 2 and width // 2 >= min_width:
             # Drain: keep the running lanes, in half the slots.
-            live = [lane for lane in slots if not done[lane]]
+            live = slots[~done[slots]]
             width //= 2
-            while width // 2 >= max(min_width, len(live)):
+            while width // 2 >= max(min_width, live.size):
                 width //= 2
-            filler = int(np.flatnonzero(done)[0])  # a finished lane: stepping it is a no-op
-            slots = live + [filler] * (width - len(live))
+            filler = np.flatnonzero(done)[0]  # a finished lane: stepping it is a no-op
+            slots = np.concatenate([live, np.full(width - live.size, filler)]).astype(np.int32)
     if bar is not None:
         bar.close()
     return states

@@ -63,7 +63,7 @@ from jaxscore._types import Action
 
 from ._frames import ActionParams, _force_parameter, block_mask, cayley, params_from_action, params_to_action, random_params
 from ._objective import Weights, crash_from_angles, crash_surrogate
-from ._lanes import _take, solve_lanes
+from ._lanes import _gather, _scatter, _take, solve_lanes
 from ._solve import (
     RESULTS,
     Solution,
@@ -113,6 +113,7 @@ def initial_params(
     ascent_steps: int = 0,
     ascent_rate: float = _ASCENT_RATE,
     lazy_forces: bool = True,
+    margin_forces: bool = True,
 ) -> ActionParams:
     """``restarts`` starts (leaves stacked on axis 0): OCHS first if ``from_ochs``.
 
@@ -123,7 +124,8 @@ def initial_params(
     random frames with ``b_D = 0`` (:func:`_screened_frame`). With ``ascent_steps``
     (static) > 0, each random start whose velocity scores are not all positive is
     moved that many steps up them (:func:`_ascended_where_needed`), Adam's rate
-    ``ascent_rate``. ``lazy_forces`` (static): :func:`_ochs_start`'s ``lazy``.
+    ``ascent_rate``. ``lazy_forces``, ``margin_forces`` (static): :func:`_ochs_start`'s
+    ``lazy`` and ``margin``.
     """
     keys = jax.random.split(key, restarts)
     starts = jax.vmap(lambda k: _screened_frame(problem, k, SCREEN))(keys)
@@ -133,12 +135,12 @@ def initial_params(
         rest = jax.vmap(lambda start: _ascended_where_needed(problem, start, ascent_steps, ascent_rate))(rest)
         starts = jax.tree.map(lambda x, r: x.at[int(ochs_first):].set(r), starts, rest)
     if ochs_first:
-        first = _ochs_start(problem, keys[0], lazy_forces)
+        first = _ochs_start(problem, keys[0], lazy_forces, margin_forces)
         starts = jax.tree.map(lambda s, f: s.at[0].set(f), starts, first)
     return starts
 
 
-def _ochs_start(problem: ActionProblem, key: Array, lazy: bool = True) -> ActionParams:
+def _ochs_start(problem: ActionProblem, key: Array, lazy: bool = True, margin: bool = True) -> ActionParams:
     """OCHS's velocity command with the margin LP's force command where that margin is
     positive (:func:`_with_margin_force`), else with OCHS's own (its force QP).
 
@@ -148,7 +150,10 @@ def _ochs_start(problem: ActionProblem, key: Array, lazy: bool = True) -> Action
     certificate bounds from above by a negative number, and one that takes the
     margin LP's command skips OCHS's QP. That is for one problem's search: under
     ``vmap`` both branches run anyway, so ``search_batch``'s starts pass
-    ``lazy=False`` and compute both (docs/optimize.md, "The OCHS start").
+    ``lazy=False`` and compute both (docs/optimize.md, "The OCHS start"). With
+    ``margin=False`` (static) the start keeps OCHS's own force command: the batch
+    adds the margin LP's afterwards, for the problems not certified only
+    (:func:`_batch_starts`).
     """
     velocity = ochs_velocity_command(problem)
     frame = params_from_action(problem, velocity, key)  # b_D = 0
@@ -160,6 +165,8 @@ def _ochs_start(problem: ActionProblem, key: Array, lazy: bool = True) -> Action
         # OCHS's by sign or order), as params_from_action carries it over.
         return _force_parameter(chart.D @ (velocity.D.T @ b_D), problem.force_limit)
 
+    if not margin:
+        return frame._replace(force=ochs_force())
     if not lazy:
         take, margin_force = _margin_force(problem, chart)
         return frame._replace(force=jnp.where(take, margin_force, ochs_force()))
@@ -572,9 +579,51 @@ def _search_one(
 
 
 @functools.partial(jax.jit, static_argnames=("restarts", "from_ochs"))
-def _batch_starts(problems: ActionProblem, keys: Array, restarts: int, from_ochs: bool) -> ActionParams:
+def _batch_frames(problems: ActionProblem, keys: Array, restarts: int, from_ochs: bool) -> ActionParams:
+    """:func:`initial_params` of every problem, the OCHS start with OCHS's own force
+    command (``(count, restarts)`` leading axes)."""
     # Not lazy: under vmap a lax.cond runs both branches anyway (_ochs_start).
-    return jax.vmap(lambda p, k: initial_params(p, k, restarts, from_ochs, lazy_forces=False))(problems, keys)
+    return jax.vmap(lambda p, k: initial_params(p, k, restarts, from_ochs, lazy_forces=False, margin_forces=False))(problems, keys)
+
+
+@jax.jit
+def _batch_margin_forces(problems: ActionProblem, firsts: ActionParams) -> ActionParams:
+    """``firsts`` (OCHS starts, one per problem) with :func:`_ochs_start`'s margin LP
+    force command where it takes it."""
+
+    def one(problem: ActionProblem, first: ActionParams) -> ActionParams:
+        take, margin_force = _margin_force(problem, params_to_action(first, problem))
+        return first._replace(force=jnp.where(take, margin_force, first.force))
+
+    return jax.vmap(one)(problems, firsts)
+
+
+@jax.jit
+def _first_starts(starts: ActionParams, index: Array) -> ActionParams:
+    return jax.tree.map(lambda x: x[index, 0], starts)
+
+
+@jax.jit
+def _with_first_starts(starts: ActionParams, index: Array, firsts: ActionParams) -> ActionParams:
+    return jax.tree.map(lambda x, f: x.at[index, 0].set(f), starts, firsts)
+
+
+def _batch_starts(problems: ActionProblem, keys: Array, restarts: int, from_ochs: bool) -> ActionParams:
+    """:func:`initial_params` of every problem (``(count, restarts)`` leading axes), as
+    ``search``'s lazy starts: the OCHS start's margin LP solved for the problems not
+    certified infeasible only (chosen on the host, one call padded to few sizes). A
+    certified problem's LP has a negative margin (its certificate bounds it), so its
+    start keeps OCHS's forces either way; the LP was 0.30 of the 1.44 ms per
+    problem of a planar group's starts, and most problems are certified."""
+    starts = _batch_frames(problems, keys, restarts, from_ochs)
+    if not (from_ochs and problems.n_av > 0):
+        return starts
+    wanted = np.flatnonzero(~np.asarray(_batch_forces_infeasible(problems)))
+    if not wanted.size:
+        return starts
+    index = jnp.asarray(_padded_rows(wanted))
+    firsts = _batch_margin_forces(_gather(problems, index), _first_starts(starts, index))
+    return _with_first_starts(starts, index, firsts)
 
 
 @jax.jit
@@ -622,11 +671,27 @@ def _ascended_lanes(problems: ActionProblem, starts: ActionParams, from_ochs: bo
     if not wanted.size:
         return starts
     rows = _padded_rows(wanted)
-    flat = jax.tree.map(lambda x: x.reshape((count * restarts,) + x.shape[2:]), starts)
+    flat = _as_lanes(starts)
     index = jnp.asarray(rows)
-    ascended = _ascend_lanes(problems, (index // restarts).astype(jnp.int32), _take(flat, index), steps)
-    flat = jax.tree.map(lambda x, a: x.at[index].set(a), flat, ascended)
-    return jax.tree.map(lambda x: x.reshape((count, restarts) + x.shape[1:]), flat)
+    ascended = _ascend_lanes(problems, jnp.asarray(rows // restarts, jnp.int32), _gather(flat, index), steps)
+    return _as_problems(_scatter(flat, index, ascended), restarts)
+
+
+@jax.jit
+def _as_lanes(tree: Any) -> Any:
+    """Leaves ``(count, restarts, ...)`` as ``(count * restarts, ...)`` (one dispatch)."""
+    return jax.tree.map(lambda x: x.reshape((x.shape[0] * x.shape[1],) + x.shape[2:]), tree)
+
+
+@functools.partial(jax.jit, static_argnames="restarts")
+def _as_problems(tree: Any, restarts: int) -> Any:
+    """The inverse of :func:`_as_lanes`."""
+    return jax.tree.map(lambda x: x.reshape((x.shape[0] // restarts, restarts) + x.shape[1:]), tree)
+
+
+@jax.jit
+def _with_restart_axis(tree: Any) -> Any:
+    return jax.tree.map(lambda x: x[:, None], tree)
 
 
 def _padded_size(count: int) -> int:
@@ -656,12 +721,12 @@ def _rescored_lanes(problems: ActionProblem, restarts: int, solutions: Solution,
     # The first of equals, as jnp.argmax: lane 0 where none is wanted (all -inf).
     chosen = np.argmax(priority, axis=1)
     wanted = np.flatnonzero(priority[np.arange(count), chosen] > -np.inf)
-    candidates = _take(solutions, jnp.asarray(np.arange(count) * restarts + chosen))
+    candidates = _gather(solutions, jnp.asarray(np.arange(count) * restarts + chosen))
     if wanted.size:
-        index = jnp.asarray(_padded_rows(wanted))
-        rescored = _rescore_lanes(problems, index.astype(jnp.int32), _take(candidates, index), weights)
-        candidates = jax.tree.map(lambda x, r: x.at[index].set(r), candidates, rescored)
-    return jax.tree.map(lambda x: x[:, None], candidates)
+        index = jnp.asarray(_padded_rows(wanted), jnp.int32)
+        rescored = _rescore_lanes(problems, index, _gather(candidates, index), weights)
+        candidates = _scatter(candidates, index, rescored)
+    return _with_restart_axis(candidates)
 
 
 @functools.partial(jax.jit, static_argnames=("from_ochs", "infeasible_rank"))
@@ -700,8 +765,8 @@ def _search_lanes(
     lanes of problems whose forces are certified infeasible are never stepped
     (chosen on the host: they cost nothing but their start's scoring)."""
     count, restarts = jax.tree.leaves(starts)[0].shape[:2]
-    lanes = jax.tree.map(lambda x: x.reshape((count * restarts,) + x.shape[2:]), starts)
-    lane_problem = jnp.repeat(jnp.arange(count, dtype=jnp.int32), restarts)
+    lanes = _as_lanes(starts)
+    lane_problem = jnp.asarray(np.repeat(np.arange(count, dtype=np.int32), restarts))
     skip = np.repeat(np.asarray(_batch_forces_infeasible(problems)), restarts) if skip_forces_infeasible else None
     states = solve_lanes(problems, lane_problem, lanes, weights, solver, width=size * restarts, progress=progress, skip=skip)
     solutions = _lane_solutions(problems, lane_problem, states, weights)
@@ -748,12 +813,12 @@ def _retried_batch(
     if not wanted.size:
         return best
     index = jnp.asarray(_padded_rows(wanted))
-    subset = _take(problems, index)
+    subset = _gather(problems, index)
     starts = _batch_retry_starts(subset, keys[index], restarts, ascent_steps)
     # No problem here is certified (its forces work): nothing to skip.
     again = _search_lanes(subset, starts, weights, solver, False, infeasible_rank, rescore, min(size, int(index.size)), False, False)
-    better = _batch_better(subset, _take(best, index), again, weights, infeasible_rank)
-    return jax.tree.map(lambda x, b: x.at[index].set(b), best, better)
+    better = _batch_better(subset, _gather(best, index), again, weights, infeasible_rank)
+    return _scatter(best, index, better)
 
 
 SCHEDULES = ("lanes", "chunks")
@@ -870,7 +935,7 @@ def _search_chunks(
     outputs = []
     for start in chunks:
         index = np.minimum(np.arange(start, start + size), count - 1)
-        chunk = jax.tree.map(lambda x: x[index], problems)
+        chunk = _gather(problems, jnp.asarray(index))
         if mesh is None:
             result = _search_chunk(
                 chunk, keys[index], weights, restarts, solver, from_ochs, infeasible_rank, rescore, ascent_steps,

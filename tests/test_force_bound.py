@@ -261,6 +261,40 @@ def test_ochs_start_computes_only_the_force_command_it_keeps():
             np.testing.assert_allclose(np.asarray(got), np.asarray(want), err_msg=f"problem {index}", **close)
 
 
+def test_batch_starts_solve_the_margin_lp_of_the_uncertified_problems_only(monkeypatch):
+    """``search_batch``'s starts (``_batch_starts``) are the starts of computing both
+    force commands for every problem and choosing, with the margin LP solved once, for
+    the problems not certified infeasible (padded), and never for a certified one."""
+    import importlib
+
+    from optimize.search import initial_params
+
+    search_module = importlib.import_module("optimize.search")
+    problems = [p for p in draw(7, 2, 80) if (p.n_actuated, p.n_av) == (6, 1)][:12]
+    batch = batch_problems(problems, force_limit=100.0, min_normal_force=MIN_NORMAL)
+    keys = jax.random.split(jax.random.key(3), len(problems))
+    certified = np.asarray(jax.vmap(forces_infeasible)(batch))
+    assert certified.any() and not certified.all()
+    original, solved = search_module._batch_margin_forces, []
+
+    def recording(subset, firsts):
+        solved.append(np.asarray(subset.system.jacobian))
+        return original(subset, firsts)
+
+    monkeypatch.setattr(search_module, "_batch_margin_forces", recording)
+    got = search_module._batch_starts(batch, keys, 3, True)
+    want = jax.jit(jax.vmap(lambda p, k: initial_params(p, k, 3, True, lazy_forces=False)))(batch, keys)
+    # The LP in a smaller batch may round differently (qpax under vmap).
+    for leaf_got, leaf_want in zip(jax.tree.leaves(got), jax.tree.leaves(want)):
+        np.testing.assert_allclose(np.asarray(leaf_got), np.asarray(leaf_want), rtol=1e-9, atol=1e-9)
+    assert len(solved) == 1
+    jacobians = np.asarray(batch.system.jacobian)
+    assert len(solved[0]) >= int(np.sum(~certified))  # padded by repeats
+    for jacobian in solved[0]:  # each a problem not certified
+        matches = np.flatnonzero([np.array_equal(jacobian, other) for other in jacobians])
+        assert matches.size and not certified[matches].any()
+
+
 def test_bound_rejects_too_few_spatial_facets():
     """Bad input is a one-line error naming the argument (a pyramid needs >= 3 facets)."""
     p = draw(4, 3, 1, fingers=(1,))[0]

@@ -100,16 +100,14 @@ def variant(name: str):  # noqa: ANN201
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--dims", type=int, default=2)
-    parser.add_argument("--group", default="6,1", help="n_a,n_av of the shape group")
+    bench_search_parts.add_group_arguments(parser)
     parser.add_argument("--rounds", type=int, default=6)
     parser.add_argument("--out", default=None)
     args = parser.parse_args(argv)
-    key = tuple(int(x) for x in args.group.split(","))
-    problems, batch = bench_search_parts.shape_group(args.dims, key)
-    if problems is None:
-        print(f"--group: no shape group {key}; there are {batch}", file=sys.stderr)
+    group = bench_search_parts.group_from_args(args)
+    if group is None:
         return 2
+    key, problems, batch = group
     count = len(problems)
     weights, solver = bench_optimize.WEIGHTS, default_solver()
     keys = jax.random.split(jax.random.key(0), count)

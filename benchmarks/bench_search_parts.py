@@ -46,6 +46,23 @@ def shape_group(d: int, key: tuple[int, int], count: int = 1000):  # noqa: ANN20
     return problems, batch_problems(problems, force_limit=bench_optimize.FORCE_LIMIT, min_normal_force=bench_optimize.MIN_NORMAL_FORCE)
 
 
+def add_group_arguments(parser) -> None:  # noqa: ANN001
+    """``--dims`` and ``--group`` (``n_a,n_av``): the shape group of :func:`group_from_args`."""
+    parser.add_argument("--dims", type=int, default=2)
+    parser.add_argument("--group", default="6,1", help="n_a,n_av of the shape group")
+
+
+def group_from_args(args):  # noqa: ANN001, ANN201
+    """``(key, problems, batch)`` of :func:`shape_group` for ``--dims`` and ``--group``;
+    ``None`` (the groups listed on stderr) when the draw has no such group."""
+    key = tuple(int(x) for x in args.group.split(","))
+    problems, batch = shape_group(args.dims, key)
+    if problems is None:
+        print(f"--group: no shape group {key}; there are {batch}", file=sys.stderr)
+        return None
+    return key, problems, batch
+
+
 def as_lanes(starts, count: int, restarts: int):  # noqa: ANN001, ANN201
     """``search_batch``'s lanes: the ``(count, restarts, ...)`` starts flattened, and each lane's problem index."""
     lanes = jax.tree.map(lambda x: x.reshape((count * restarts,) + x.shape[2:]), starts)

@@ -218,15 +218,13 @@ def step_costs(batch, count: int, evaluations: int = 1000) -> dict[str, float]: 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--dims", type=int, default=2)
-    parser.add_argument("--group", default="6,1", help="n_a,n_av of the shape group")
+    bench_search_parts.add_group_arguments(parser)
     parser.add_argument("--out", default=None)
     args = parser.parse_args(argv)
-    key = tuple(int(x) for x in args.group.split(","))
-    problems, batch = bench_search_parts.shape_group(args.dims, key)
-    if problems is None:
-        print(f"--group: no shape group {key}; there are {batch}", file=sys.stderr)
+    group = bench_search_parts.group_from_args(args)
+    if group is None:
         return 2
+    key, problems, batch = group
     count = len(problems)
     lines = [f"{platform.machine()} cpus={os.cpu_count()} load1={os.getloadavg()[0]:.1f} jax {jax.__version__}",
              f"d={args.dims} group n_a={key[0]} n_av={key[1]}: {count} problems x {RESTARTS} restarts (bench_optimize.py's draw)"]

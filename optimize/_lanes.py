@@ -40,7 +40,7 @@ def _take(tree: Any, index: Array) -> Any:
 
 
 # The host-side glue between compiled calls, compiled too: eagerly, a gather or
-# scatter is one dispatch per leaf (a Solution has dozens), about 20 ms a batch.
+# scatter is one dispatch per leaf (a Solution has dozens), about 20 ms each.
 _gather = jax.jit(_take)
 
 

@@ -588,14 +588,8 @@ def _batch_frames(problems: ActionProblem, keys: Array, restarts: int, from_ochs
 
 @jax.jit
 def _batch_margin_forces(problems: ActionProblem, firsts: ActionParams) -> ActionParams:
-    """``firsts`` (OCHS starts, one per problem) with :func:`_ochs_start`'s margin LP
-    force command where it takes it."""
-
-    def one(problem: ActionProblem, first: ActionParams) -> ActionParams:
-        take, margin_force = _margin_force(problem, params_to_action(first, problem))
-        return first._replace(force=jnp.where(take, margin_force, first.force))
-
-    return jax.vmap(one)(problems, firsts)
+    """:func:`_with_margin_force` of ``firsts`` (OCHS starts, one per problem)."""
+    return jax.vmap(_with_margin_force)(problems, firsts)
 
 
 @jax.jit
@@ -663,7 +657,7 @@ def _ascended_lanes(problems: ActionProblem, starts: ActionParams, from_ochs: bo
     """``initial_params``' ascent for a batch (starts ``(count, restarts)``), paying it
     only for the random starts that need it: chosen on the host, ascended in one call
     (padded to few sizes), written back."""
-    count, restarts = jax.tree.leaves(starts)[0].shape[:2]
+    restarts = jax.tree.leaves(starts)[0].shape[1]
     needs = np.array(_lane_needs_ascent(problems, starts))
     if from_ochs and problems.n_av > 0:
         needs[:, 0] = False  # the OCHS start

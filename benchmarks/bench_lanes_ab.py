@@ -31,6 +31,13 @@ upper triangle (now, ``optimize._solve._free``: ``v = (X_ij - X_ji) / sqrt(2)``,
 with: the same iterates in exact arithmetic, with half the memory. The script
 reports how far the lanes moved by rounding.
 
+``--compare closed`` (twenty-third session): the LAPACK calls of the smallest
+shapes (the singular value and pseudo-inverse of a one-row ``C``-sized matrix, the
+``2 x 2`` Grams of a planar contact's ``K K^T`` and of a two-direction force Gram)
+before (``jnp.linalg.svd`` / ``eigh``, patched in) and now (``jaxscore._linalg``'s
+closed forms). The script reports how far the lanes moved by rounding.
+``--groups`` replaces the default shape groups (``d:n_a,n_av`` each).
+
 A "before" objective or step is traced with the function it replaces patched into
 :mod:`optimize._objective` or :mod:`optimize._solve`, so one process holds both.
 
@@ -50,6 +57,7 @@ import numpy as np  # noqa: E402
 
 import bench_optimize  # noqa: E402  (beside this script)
 import optimize._objective as objective_module  # noqa: E402
+from jaxscore import _linalg  # noqa: E402
 import optimize._solve as solve_module  # noqa: E402
 from bench_objective import svd_forces  # noqa: E402  (beside this script)
 from bench_search_parts import as_lanes, shape_group  # noqa: E402  (beside this script)
@@ -78,6 +86,21 @@ def _whole_with_free(params, free):  # noqa: ANN001, ANN202
     return params._replace(skew=free[0], force=free[1])
 
 
+def _lapack_pinv_with_cutoff(a, cutoff):  # noqa: ANN001, ANN202  (every shape through the SVD, as before)
+    m, n = a.shape
+    return jax.numpy.zeros((n, m), a.dtype) if m == 0 or n == 0 else _linalg._pinv_with_cutoff_svd(a, cutoff)
+
+
+def _lapack_singular_values(a):  # noqa: ANN001, ANN202
+    return jax.numpy.zeros((0,), a.dtype) if 0 in a.shape else _linalg._singular_values_svd(a)
+
+
+LAPACK = {
+    (_linalg, "singular_values"): _lapack_singular_values,
+    (_linalg, "_pinv_with_cutoff"): _lapack_pinv_with_cutoff,
+    (_linalg, "_psd_range_projector_and_pinv"): _linalg._psd_range_projector_and_pinv_eigh,
+}
+
 WHOLE_SKEW = {(solve_module, "_free"): _whole_free, (solve_module, "_with_free"): _whole_with_free}
 
 
@@ -102,6 +125,11 @@ def _variants(compare: str) -> dict:
             ),
             "skew and force only": (make_solver("lbfgs", 100, **_DEFAULT_STOPPING), WHOLE_SKEW),
         }
+    if compare == "closed":
+        return {
+            "before (LAPACK for vectors and 2 x 2 Grams)": (make_solver("lbfgs", max_steps=100, **_DEFAULT_STOPPING), LAPACK),
+            "closed forms (new)": (make_solver("lbfgs", 100, **_DEFAULT_STOPPING), {}),
+        }
     if compare == "upper":
         return {
             "before (L-BFGS on all of skew)": (make_solver("lbfgs", max_steps=100, **_DEFAULT_STOPPING), WHOLE_SKEW),
@@ -117,13 +145,17 @@ def _variants(compare: str) -> dict:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--compare", choices=("slide", "forces", "free", "upper"), default="forces")
+    parser.add_argument("--compare", choices=("slide", "forces", "free", "upper", "closed"), default="forces")
     parser.add_argument("--rounds", type=int, default=3, help="timed rounds (each variant once per round)")
+    parser.add_argument("--groups", default=None, help="shape groups, e.g. '2:6,1 3:18,1' (default: %s)" % GROUPS)
     args = parser.parse_args(argv)
+    groups = GROUPS if args.groups is None else [
+        (int(d), tuple(int(x) for x in key.split(","))) for d, key in (item.split(":") for item in args.groups.split())
+    ]
     weights = bench_optimize.WEIGHTS
     variants = _variants(args.compare)
     print(f"# {' '.join(sys.argv)}, {time.strftime('%Y-%m-%dT%H:%M:%SZ', time.gmtime())}, load1 {_load():.2f} at start", flush=True)
-    for d, key in GROUPS:
+    for d, key in groups:
         problems, batch = shape_group(d, key)
         count = len(problems)
         starts = search_module._batch_starts(batch, jax.random.split(jax.random.key(0), count), RESTARTS, True)
@@ -160,7 +192,7 @@ def main(argv: list[str] | None = None) -> int:
         names = list(variants)
         a, b = finals[names[0]], finals[names[1]]
         same_phase = np.asarray(a.best_phase) == np.asarray(b.best_phase)  # lane by lane
-        if args.compare == "upper":  # how far rounding moved the lanes
+        if args.compare in ("upper", "closed"):  # how far rounding moved the lanes
             both = same_phase & (np.asarray(a.best_phase) == 1)
             gap = np.abs(np.asarray(a.best_value) - np.asarray(b.best_value))[both]
             same_steps = np.mean(np.asarray(a.step) == np.asarray(b.step))

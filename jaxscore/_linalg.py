@@ -9,6 +9,15 @@ Why these and not singular vectors: gradients through singular vectors are NaN
 at repeated singular values, while gradients of singular values alone and of
 ``jnp.linalg.pinv`` (custom JVP, Golub-Pereyra) stay finite. So every basis the
 paper uses (``Row(N)``, ``Null(Lambda_bar)``) is represented by its projector.
+
+Closed forms for the smallest shapes: the singular value and pseudo-inverse of a
+vector (one velocity command, ``n_av = 1``) and the eigen-decisions of a ``2 x 2``
+Gram (a planar contact's ``K K^T``, a two-direction force Gram) are plain
+arithmetic, not LAPACK calls. On a CPU each batched LAPACK call costs a loop over
+the batch with its own overhead, and the optimizer's objective makes several per
+evaluation: with these, one ``value_and_grad`` of a planar ``n_av = 1`` problem
+took about 0.8x as long (``benchmarks/bench_closed_forms.py``). They agree with the
+LAPACK paths to rounding (``tests/test_linalg.py``).
 """
 
 from __future__ import annotations
@@ -40,9 +49,21 @@ def pinv_with_cutoff(a: Float[Array, "m n"], cutoff: Float[Array, ""]) -> Float[
     larger matrix's scale) as full rank. Same derivative as ``jnp.linalg.pinv``
     (Golub & Pereyra 1973, constant rank): finite at repeated singular values.
     """
+    return _pinv_with_cutoff(a, cutoff)
+
+
+def _pinv_with_cutoff(a: Array, cutoff: Array) -> Array:
     m, n = a.shape
     if m == 0 or n == 0:
         return jnp.zeros((n, m), a.dtype)
+    if min(m, n) == 1:  # a vector: sigma = |a|, a^+ = a^T / |a|^2 (no LAPACK call; see module docstring)
+        squared = jnp.sum(a * a)
+        kept = squared > cutoff * cutoff
+        return jnp.where(kept, a.T / jnp.where(kept, squared, 1.0), 0.0)
+    return _pinv_with_cutoff_svd(a, cutoff)
+
+
+def _pinv_with_cutoff_svd(a: Array, cutoff: Array) -> Array:
     u, sigma, vt = jnp.linalg.svd(a, full_matrices=False)
     kept = sigma > cutoff
     inverse = jnp.where(kept, 1.0 / jnp.where(kept, sigma, 1.0), 0.0)
@@ -82,6 +103,42 @@ def psd_range_projector(gram: Float[Array, "k k"], cutoff: Float[Array, ""]) -> 
 
 
 def _psd_range_projector_and_pinv(gram: Array, cutoff: Array) -> tuple[Array, Array]:
+    """``(P, G^+)`` of :func:`psd_range_projector` and :func:`psd_pinv` (no derivative of its own)."""
+    k = gram.shape[0]
+    if k == 1:
+        kept = gram[0, 0] > cutoff
+        return jnp.where(kept, 1.0, 0.0) * jnp.ones_like(gram), jnp.where(kept, 1.0 / jnp.where(kept, gram, 1.0), 0.0)
+    if k == 2:
+        return _psd_range_projector_and_pinv_2x2(gram, cutoff)
+    return _psd_range_projector_and_pinv_eigh(gram, cutoff)
+
+
+def _psd_range_projector_and_pinv_2x2(gram: Array, cutoff: Array) -> tuple[Array, Array]:
+    """Closed form for ``k = 2`` (module docstring): ``G = [[a, b], [b, c]]`` has
+    eigenvalues ``s_1 = (a + c) / 2 + |((a - c) / 2, b)|`` and ``s_2 = (a c - b^2) / s_1``,
+    each to an absolute error of about ``eps |G|``, as ``eigh``'s. Rank 2: ``P = I``,
+    ``G^+ = adj(G) / det G``. Rank 1: ``P = u u^T / |u|^2`` with ``u`` the larger
+    column of ``G - s_2 I`` (rank one: both columns are multiples of ``s_1``'s
+    eigenvector), so ``P`` is a projector to rounding even where ``s_1`` and ``s_2``
+    are close, and ``G^+ = P / s_1``."""
+    a, b, c = gram[0, 0], 0.5 * (gram[0, 1] + gram[1, 0]), gram[1, 1]
+    large = 0.5 * (a + c) + safe_norm(jnp.stack([0.5 * (a - c), b]))
+    determinant = a * c - b * b
+    small = safe_divide(determinant, large)
+    rank = (large > cutoff).astype(jnp.int32) + (small > cutoff).astype(jnp.int32)
+    eye = jnp.eye(2, dtype=gram.dtype)
+    first, second = jnp.stack([a - small, b]), jnp.stack([b, c - small])
+    column = jnp.where(jnp.sum(first * first) >= jnp.sum(second * second), first, second)
+    rank_one = safe_divide(column[:, None] * column[None, :], jnp.sum(column * column))
+    adjugate = jnp.stack([jnp.stack([c, -b]), jnp.stack([-b, a])])
+    projector = jnp.where(rank == 2, eye, jnp.where(rank == 1, rank_one, jnp.zeros_like(eye)))
+    pseudo_inverse = jnp.where(
+        rank == 2, safe_divide(adjugate, determinant), jnp.where(rank == 1, safe_divide(rank_one, large), jnp.zeros_like(eye))
+    )
+    return projector, pseudo_inverse
+
+
+def _psd_range_projector_and_pinv_eigh(gram: Array, cutoff: Array) -> tuple[Array, Array]:
     eigenvalues, eigenvectors = jnp.linalg.eigh(gram)
     kept = eigenvalues > cutoff
     weights = jnp.where(kept, 1.0, 0.0)
@@ -138,6 +195,12 @@ def singular_values(a: Float[Array, "m n"]) -> Float[Array, " k"]:
     """Singular values, descending; empty input gives an empty vector."""
     if 0 in a.shape:
         return jnp.zeros((0,), a.dtype)
+    if min(a.shape) == 1:  # a vector: its norm (no LAPACK call; see module docstring)
+        return safe_norm(a.reshape(-1))[None]
+    return _singular_values_svd(a)
+
+
+def _singular_values_svd(a: Array) -> Array:
     return jnp.linalg.svd(a, compute_uv=False)
 
 

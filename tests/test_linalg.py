@@ -1,0 +1,169 @@
+"""The closed forms of ``jaxscore._linalg`` against its LAPACK paths and numpy.
+
+Vectors (singular value, pseudo-inverse) and ``2 x 2`` Grams (range projector,
+pseudo-inverse) skip LAPACK; these tests hold them to the general paths (kept as
+``_pinv_with_cutoff_svd`` and ``_psd_range_projector_and_pinv_eigh``) and to
+numpy on random, rank-deficient, repeated-eigenvalue and near-cutoff inputs, with
+finite gradients that match finite differences.
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxscore import _linalg
+
+RNG_SEED = 7
+
+
+def _random_grams(rng: np.random.Generator, count: int) -> list[np.ndarray]:
+    """PSD ``2 x 2`` Grams of every kind: full rank, rank one (exactly and up to
+    rounding), zero, multiples of the identity, and widely spread eigenvalues."""
+    grams = []
+    for index in range(count):
+        kind = index % 6
+        k = rng.normal(size=(2, 3)) * 10.0 ** rng.uniform(-3, 3)
+        if kind == 1:  # rank one: dependent rows
+            k[1] = rng.normal() * k[0]
+        elif kind == 2:  # rank one up to rounding
+            k[1] = rng.normal() * k[0] + 1e-17 * rng.normal(size=3)
+        elif kind == 3:
+            k = np.zeros((2, 3))
+        elif kind == 4:  # repeated eigenvalue
+            grams.append(np.eye(2) * 10.0 ** rng.uniform(-3, 3))
+            continue
+        elif kind == 5:  # eigenvalues 1e8 apart
+            k[1] = k[0] * rng.normal() + 1e-4 * np.linalg.norm(k[0]) * rng.normal(size=3)
+        grams.append(k @ k.T)
+    return grams
+
+
+def _cutoff(gram: np.ndarray) -> float:
+    return _linalg.rank_rtol(jnp.float64, 2, 4) * max(float(np.trace(gram)), 1.0)
+
+
+def _exact_pinv(gram: np.ndarray, rank: int) -> np.ndarray:
+    """The reference ``G^+``: ``adj(G) / det G`` in extended precision (``np.longdouble``)
+    at rank 2; at rank 1, ``u u^T / s_1`` from numpy's ``eigh`` (the large eigenpair is
+    accurate to ``eps`` relative); 0 at rank 0."""
+    if rank == 2:
+        g = gram.astype(np.longdouble)
+        adjugate = np.array([[g[1, 1], -g[0, 1]], [-g[1, 0], g[0, 0]]])
+        return (adjugate / (g[0, 0] * g[1, 1] - g[0, 1] * g[1, 0])).astype(np.float64)
+    if rank == 1:
+        values, vectors = np.linalg.eigh(gram)
+        return np.outer(vectors[:, 1], vectors[:, 1]) / values[1]
+    return np.zeros((2, 2))
+
+
+def test_2x2_range_projector_and_pinv_match_eigh_and_numpy():
+    rng = np.random.default_rng(RNG_SEED)
+    eps = float(jnp.finfo(jnp.float64).eps)
+    for gram in _random_grams(rng, 600):
+        cutoff = jnp.asarray(_cutoff(gram))
+        projector, pinv = _linalg._psd_range_projector_and_pinv_2x2(jnp.asarray(gram), cutoff)
+        eigh_projector, eigh_pinv = _linalg._psd_range_projector_and_pinv_eigh(jnp.asarray(gram), cutoff)
+        np.testing.assert_allclose(projector, eigh_projector, atol=1e-9)
+        # numpy's eigh with the same absolute cutoff on the eigenvalues
+        values, vectors = np.linalg.eigh(gram)
+        kept = values > float(cutoff)
+        np.testing.assert_allclose(projector, (vectors * kept) @ vectors.T, atol=1e-9)
+        assert np.allclose(projector @ projector, projector, atol=1e-12)  # a projector to rounding
+        assert np.allclose(projector, projector.T, atol=0.0)
+        # G^+ to eps * cond relative, as eigh's (both resolve the small eigenvalue to ~eps |G|)
+        rank = int(np.sum(kept))
+        exact = _exact_pinv(gram, rank)
+        kept_values = values[kept]
+        cond = float(kept_values.max() / kept_values.min()) if rank else 1.0
+        size = max(float(np.abs(exact).max()), 1e-300)
+        tolerance = 100 * eps * cond * size
+        assert float(np.abs(np.asarray(pinv) - exact).max()) <= tolerance
+        assert float(np.abs(np.asarray(eigh_pinv) - exact).max()) <= tolerance
+
+
+def test_2x2_closed_form_reads_rounding_sized_eigenvalues_as_zero():
+    k = np.array([[1.0, 2.0, 3.0], [2.0, 4.0, 6.0 + 1e-15]])
+    gram = jnp.asarray(k @ k.T)
+    projector, _ = _linalg._psd_range_projector_and_pinv_2x2(gram, jnp.asarray(_cutoff(k @ k.T)))
+    u = np.array([1.0, 2.0]) / np.sqrt(5.0)
+    np.testing.assert_allclose(projector, np.outer(u, u), atol=1e-12)
+    zero, _ = _linalg._psd_range_projector_and_pinv_2x2(jnp.zeros((2, 2)), jnp.asarray(1e-14))
+    assert float(jnp.abs(zero).max()) == 0.0
+
+
+@pytest.mark.parametrize("shape", [(1, 7), (7, 1), (1, 1)])
+def test_vector_singular_value_and_pinv_match_lapack(shape):
+    rng = np.random.default_rng(RNG_SEED)
+    for _ in range(200):
+        a = rng.normal(size=shape) * 10.0 ** rng.uniform(-4, 4)
+        sigma = _linalg.singular_values(jnp.asarray(a))
+        np.testing.assert_allclose(sigma, np.linalg.svd(a, compute_uv=False), rtol=1e-13)
+        cutoff = jnp.asarray(1e-12)
+        np.testing.assert_allclose(
+            _linalg.pinv_with_cutoff(jnp.asarray(a), cutoff), _linalg._pinv_with_cutoff_svd(jnp.asarray(a), cutoff), rtol=1e-12
+        )
+    tiny = jnp.full(shape, 1e-15)
+    assert float(jnp.abs(_linalg.pinv_with_cutoff(tiny, jnp.asarray(1e-13))).max()) == 0.0
+    assert float(_linalg.singular_values(jnp.zeros(shape))[0]) == 0.0
+
+
+def test_vector_closed_forms_have_finite_gradients_matching_finite_differences():
+    rng = np.random.default_rng(RNG_SEED)
+    a = jnp.asarray(rng.normal(size=(1, 5)))
+    weights = jnp.asarray(rng.normal(size=(5, 1)))
+
+    def pinv_sum(x: jnp.ndarray) -> jnp.ndarray:
+        return jnp.sum(_linalg.pinv_with_cutoff(x, jnp.asarray(1e-12)) * weights)
+
+    def sigma(x: jnp.ndarray) -> jnp.ndarray:
+        return _linalg.singular_values(x)[0]
+
+    for fn in (pinv_sum, sigma):
+        forward, reverse = jax.jacfwd(fn)(a), jax.jacrev(fn)(a)
+        np.testing.assert_allclose(forward, reverse, rtol=1e-12)
+        h = 1e-6
+        for index in range(5):
+            unit = jnp.zeros_like(a).at[0, index].set(1.0)
+            central = (fn(a + h * unit) - fn(a - h * unit)) / (2 * h)
+            np.testing.assert_allclose(forward[0, index], central, rtol=1e-6, atol=1e-8)
+    # At zero: finite (zero) gradients, not NaN.
+    assert bool(jnp.all(jnp.isfinite(jax.grad(sigma)(jnp.zeros((1, 5))))))
+    assert bool(jnp.all(jnp.isfinite(jax.grad(pinv_sum)(jnp.zeros((1, 5))))))
+
+
+def test_2x2_range_projector_gradient_matches_finite_differences_and_vmap():
+    rng = np.random.default_rng(RNG_SEED)
+    k = rng.normal(size=(2, 3))
+    gram = jnp.asarray(k @ k.T)
+    weights = jnp.asarray(rng.normal(size=(2, 2)))
+    cutoff = jnp.asarray(1e-12)
+
+    def total(x: jnp.ndarray) -> jnp.ndarray:
+        g = gram + (x + x.T) / 2
+        return jnp.sum(_linalg.psd_pinv(g, cutoff) * weights) + jnp.sum(_linalg.psd_range_projector(g, cutoff) * weights)
+
+    x = jnp.zeros((2, 2))
+    forward, reverse = jax.jacfwd(total)(x), jax.jacrev(total)(x)
+    np.testing.assert_allclose(forward, reverse, rtol=1e-10, atol=1e-12)
+    h = 1e-6
+    for i in range(2):
+        for j in range(2):
+            unit = jnp.zeros((2, 2)).at[i, j].set(1.0)
+            np.testing.assert_allclose(forward[i, j], (total(x + h * unit) - total(x - h * unit)) / (2 * h), rtol=1e-6, atol=1e-8)
+    # Rank one (a planar contact whose K K^T is singular): the gradient stays finite.
+    singular = jnp.asarray(np.outer(k[0], k[0])[:2, :2])
+    grad = jax.grad(lambda g: jnp.sum(_linalg.psd_range_projector(g, cutoff) * weights))(singular)
+    assert bool(jnp.all(jnp.isfinite(grad)))
+    grams = jnp.asarray(np.stack(_random_grams(rng, 12)))
+    cutoffs = jnp.asarray([_cutoff(np.asarray(g)) for g in grams])
+    batched = jax.vmap(_linalg.psd_range_projector)(grams, cutoffs)
+    one_by_one = jnp.stack([_linalg.psd_range_projector(g, c) for g, c in zip(grams, cutoffs)])
+    np.testing.assert_allclose(batched, one_by_one, atol=1e-14)
+
+
+def test_1x1_gram_closed_form():
+    projector, pinv = _linalg._psd_range_projector_and_pinv(jnp.asarray([[4.0]]), jnp.asarray(1e-12))
+    assert float(projector[0, 0]) == 1.0 and float(pinv[0, 0]) == 0.25
+    projector, pinv = _linalg._psd_range_projector_and_pinv(jnp.asarray([[1e-15]]), jnp.asarray(1e-12))
+    assert float(projector[0, 0]) == 0.0 and float(pinv[0, 0]) == 0.0

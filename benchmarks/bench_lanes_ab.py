@@ -33,9 +33,9 @@ reports how far the lanes moved by rounding.
 
 ``--compare closed`` (twenty-third session): the LAPACK calls of the smallest
 shapes (the singular value and pseudo-inverse of a one-row ``C``-sized matrix, the
-``2 x 2`` Grams of a planar contact's ``K K^T`` and of a two-direction force Gram)
-before (``jnp.linalg.svd`` / ``eigh``, patched in) and now (``jaxscore._linalg``'s
-closed forms). The script reports how far the lanes moved by rounding.
+``2 x 2`` and ``3 x 3`` Grams of a planar or spatial contact's ``K K^T`` and of a
+small force Gram) before (``jnp.linalg.svd`` / ``eigh``, patched in) and now
+(``jaxscore._linalg``'s closed forms and ``3 x 3`` Jacobi). The script reports how far the lanes moved by rounding.
 ``--groups`` replaces the default shape groups (``d:n_a,n_av`` each).
 
 A "before" objective or step is traced with the function it replaces patched into
@@ -127,8 +127,8 @@ def _variants(compare: str) -> dict:
         }
     if compare == "closed":
         return {
-            "before (LAPACK for vectors and 2 x 2 Grams)": (make_solver("lbfgs", max_steps=100, **_DEFAULT_STOPPING), LAPACK),
-            "closed forms (new)": (make_solver("lbfgs", 100, **_DEFAULT_STOPPING), {}),
+            "before (LAPACK for vectors, 2x2, 3x3 Grams)": (make_solver("lbfgs", max_steps=100, **_DEFAULT_STOPPING), LAPACK),
+            "closed forms, Jacobi (new)": (make_solver("lbfgs", 100, **_DEFAULT_STOPPING), {}),
         }
     if compare == "upper":
         return {

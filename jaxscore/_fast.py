@@ -158,8 +158,10 @@ def _range_projector(free: Array, cutoff: Array) -> tuple[Array, Array]:
     if free.shape[0] == 2:
         return _range_projector_2x2(free, cutoff)
     gram = free @ free.T
-    eigenvalues = jax.lax.stop_gradient(jnp.linalg.eigvalsh(gram))
-    return _linalg.psd_range_projector(gram, cutoff), eigenvalues
+    # For d = 3 the Jacobi eigenvalues psd_range_projector decides on (the same
+    # computation, which XLA shares), not a second, LAPACK factorization.
+    values = _linalg.jacobi_eigh_3x3(gram)[0] if gram.shape[0] == 3 else jnp.linalg.eigvalsh(gram)
+    return _linalg.psd_range_projector(gram, cutoff), jax.lax.stop_gradient(values)
 
 
 def _near(value: Array, low: Array, high: Array, margin: float) -> Array:

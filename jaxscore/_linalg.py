@@ -13,11 +13,13 @@ paper uses (``Row(N)``, ``Null(Lambda_bar)``) is represented by its projector.
 Closed forms for the smallest shapes: the singular value and pseudo-inverse of a
 vector (one velocity command, ``n_av = 1``) and the eigen-decisions of a ``2 x 2``
 Gram (a planar contact's ``K K^T``, a two-direction force Gram) are plain
-arithmetic, not LAPACK calls. On a CPU each batched LAPACK call costs a loop over
-the batch with its own overhead, and the optimizer's objective makes several per
-evaluation: with these, one ``value_and_grad`` of a planar ``n_av = 1`` problem
-took about 0.8x as long (``benchmarks/bench_closed_forms.py``). They agree with the
-LAPACK paths to rounding (``tests/test_linalg.py``).
+arithmetic, and a ``3 x 3`` Gram (a spatial contact's) goes through a fixed number
+of Jacobi sweeps (:func:`jacobi_eigh_3x3`), not LAPACK. On a CPU each batched LAPACK
+call is a loop over the batch with its own overhead per matrix, and the optimizer's
+objective makes several per evaluation: with these, its lane solves ran 1.1-1.4x
+as fast (docs/optimize.md, "Closed forms"; ``benchmarks/bench_lanes_ab.py
+--compare closed``). They agree with the LAPACK paths to rounding
+(``tests/test_linalg.py``).
 """
 
 from __future__ import annotations
@@ -110,6 +112,8 @@ def _psd_range_projector_and_pinv(gram: Array, cutoff: Array) -> tuple[Array, Ar
         return jnp.where(kept, 1.0, 0.0) * jnp.ones_like(gram), jnp.where(kept, 1.0 / jnp.where(kept, gram, 1.0), 0.0)
     if k == 2:
         return _psd_range_projector_and_pinv_2x2(gram, cutoff)
+    if k == 3:
+        return _psd_range_projector_and_pinv_3x3(gram, cutoff)
     return _psd_range_projector_and_pinv_eigh(gram, cutoff)
 
 
@@ -138,8 +142,60 @@ def _psd_range_projector_and_pinv_2x2(gram: Array, cutoff: Array) -> tuple[Array
     return projector, pseudo_inverse
 
 
+JACOBI_SWEEPS = 5
+"""Cyclic Jacobi sweeps of :func:`jacobi_eigh_3x3`; the off-diagonal part falls
+quadratically, to rounding within 4 sweeps on every matrix of ``tests/test_linalg.py``
+and of 3000 random, rank-deficient and repeated-eigenvalue Grams (one sweep spare)."""
+
+
+def jacobi_eigh_3x3(gram: Float[Array, "3 3"]) -> tuple[Float[Array, " 3"], Float[Array, "3 3"]]:
+    """Eigenvalues and eigenvectors (columns) of a symmetric ``3 x 3`` matrix by cyclic Jacobi.
+
+    Plain arithmetic on the six distinct entries and nine eigenvector entries
+    (:data:`JACOBI_SWEEPS` sweeps of the three rotations, Numerical Recipes' update),
+    so XLA fuses it across a batch where ``eigh`` is one LAPACK call per matrix.
+    Jacobi's eigenvalues carry an absolute error of about ``eps |G|``, as ``eigh``'s,
+    and its eigenvectors are orthonormal to rounding (products of rotations), also
+    at repeated eigenvalues. Not differentiated (callers' custom JVPs use only the
+    resulting projector and pseudo-inverse). Unsorted.
+    """
+    a = [[gram[0, 0], gram[0, 1], gram[0, 2]], [gram[0, 1], gram[1, 1], gram[1, 2]], [gram[0, 2], gram[1, 2], gram[2, 2]]]
+    one, zero = jnp.ones_like(gram[0, 0]), jnp.zeros_like(gram[0, 0])
+    v = [[one, zero, zero], [zero, one, zero], [zero, zero, one]]
+    for _ in range(JACOBI_SWEEPS):
+        for p, q, r in ((0, 1, 2), (0, 2, 1), (1, 2, 0)):
+            apq = a[p][q]
+            rotate = apq != 0
+            theta = jnp.where(rotate, (a[q][q] - a[p][p]) / (2.0 * jnp.where(rotate, apq, 1.0)), 0.0)
+            sign = jnp.where(theta >= 0, 1.0, -1.0)
+            t = jnp.where(rotate, sign / (jnp.abs(theta) + jnp.hypot(theta, 1.0)), 0.0)  # tan of the angle, |t| <= 1
+            c = 1.0 / jnp.sqrt(t * t + 1.0)
+            s = t * c
+            arp, arq = a[r][p], a[r][q]
+            a[p][p], a[q][q] = a[p][p] - t * apq, a[q][q] + t * apq
+            a[p][q] = a[q][p] = zero
+            a[r][p] = a[p][r] = c * arp - s * arq
+            a[r][q] = a[q][r] = s * arp + c * arq
+            for row in v:
+                vp, vq = row[p], row[q]
+                row[p], row[q] = c * vp - s * vq, s * vp + c * vq
+    eigenvalues = jnp.stack([a[0][0], a[1][1], a[2][2]])
+    eigenvectors = jnp.stack([jnp.stack(row) for row in v])
+    return eigenvalues, eigenvectors
+
+
+def _psd_range_projector_and_pinv_3x3(gram: Array, cutoff: Array) -> tuple[Array, Array]:
+    """:func:`jacobi_eigh_3x3` in place of LAPACK's ``eigh`` (a spatial contact's ``K K^T``)."""
+    eigenvalues, eigenvectors = jacobi_eigh_3x3(gram)
+    return _projector_and_pinv_from_eigh(eigenvalues, eigenvectors, cutoff)
+
+
 def _psd_range_projector_and_pinv_eigh(gram: Array, cutoff: Array) -> tuple[Array, Array]:
     eigenvalues, eigenvectors = jnp.linalg.eigh(gram)
+    return _projector_and_pinv_from_eigh(eigenvalues, eigenvectors, cutoff)
+
+
+def _projector_and_pinv_from_eigh(eigenvalues: Array, eigenvectors: Array, cutoff: Array) -> tuple[Array, Array]:
     kept = eigenvalues > cutoff
     weights = jnp.where(kept, 1.0, 0.0)
     inverse = jnp.where(kept, 1.0 / jnp.where(kept, eigenvalues, 1.0), 0.0)

@@ -167,3 +167,81 @@ def test_1x1_gram_closed_form():
     assert float(projector[0, 0]) == 1.0 and float(pinv[0, 0]) == 0.25
     projector, pinv = _linalg._psd_range_projector_and_pinv(jnp.asarray([[1e-15]]), jnp.asarray(1e-12))
     assert float(projector[0, 0]) == 0.0 and float(pinv[0, 0]) == 0.0
+
+
+def _random_grams_3x3(rng: np.random.Generator, count: int) -> np.ndarray:
+    """Symmetric PSD ``3 x 3`` Grams: full rank, rank two and one (exactly and up to
+    rounding), zero, repeated eigenvalues (exactly and to 1e-300), and eigenvalues
+    12 orders apart."""
+    grams = []
+    for index in range(count):
+        kind = index % 7
+        k = rng.normal(size=(3, 5)) * 10.0 ** rng.uniform(-3, 3)
+        if kind == 1:
+            k[2] = k[0] * rng.normal() + k[1] * rng.normal()
+        elif kind == 2:
+            k[1], k[2] = k[0] * rng.normal(), k[0] * rng.normal()
+        elif kind == 3:
+            k[2] = k[0] * rng.normal() + 1e-17 * rng.normal(size=5)
+        elif kind == 4:
+            k = np.zeros((3, 5))
+        gram = k @ k.T
+        if kind == 5:
+            gram = np.eye(3) * rng.uniform()
+            gram[0, 1] = gram[1, 0] = 1e-300
+        elif kind == 6:
+            rotation, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+            gram = rotation @ np.diag([1.0, 1.0, 1e-12]) @ rotation.T
+        grams.append(gram)
+    return np.stack(grams)
+
+
+def test_jacobi_eigh_3x3_matches_numpy():
+    rng = np.random.default_rng(RNG_SEED)
+    grams = _random_grams_3x3(rng, 700)
+    values, vectors = (np.asarray(x) for x in jax.jit(jax.vmap(_linalg.jacobi_eigh_3x3))(jnp.asarray(grams)))
+    size = np.maximum(np.abs(grams).max(axis=(1, 2)), 1e-300)
+    eps = float(jnp.finfo(jnp.float64).eps)
+    np.testing.assert_array_less(np.abs(np.sort(values, axis=1) - np.linalg.eigvalsh(grams)).max(axis=1), 20 * eps * size + 1e-300)
+    rebuilt = np.einsum("bij,bj,bkj->bik", vectors, values, vectors)
+    np.testing.assert_array_less(np.abs(rebuilt - grams).max(axis=(1, 2)), 20 * eps * size + 1e-300)
+    np.testing.assert_allclose(np.einsum("bji,bjk->bik", vectors, vectors), np.broadcast_to(np.eye(3), grams.shape), atol=1e-14)
+
+
+def test_3x3_range_projector_and_pinv_match_eigh():
+    rng = np.random.default_rng(RNG_SEED + 1)
+    grams = _random_grams_3x3(rng, 700)
+    cutoffs = np.asarray([_linalg.rank_rtol(jnp.float64, 3, 6) * max(float(np.trace(g)), 1.0) for g in grams])
+    closed = jax.jit(jax.vmap(_linalg._psd_range_projector_and_pinv_3x3))(jnp.asarray(grams), jnp.asarray(cutoffs))
+    general = jax.jit(jax.vmap(_linalg._psd_range_projector_and_pinv_eigh))(jnp.asarray(grams), jnp.asarray(cutoffs))
+    values = np.linalg.eigvalsh(grams)
+    for index, (gram, cutoff) in enumerate(zip(grams, cutoffs)):
+        kept = values[index][values[index] > cutoff]
+        cond = float(kept.max() / kept.min()) if kept.size else 1.0
+        np.testing.assert_allclose(closed[0][index], general[0][index], atol=1e-9)
+        scale = max(float(np.abs(general[1][index]).max()), 1.0)
+        np.testing.assert_allclose(closed[1][index], general[1][index], atol=100 * 2.2e-16 * cond * scale)
+        projector = np.asarray(closed[0][index])
+        assert np.allclose(projector @ projector, projector, atol=1e-12)
+
+
+def test_3x3_range_projector_gradient_matches_finite_differences():
+    rng = np.random.default_rng(RNG_SEED)
+    k = rng.normal(size=(3, 2))  # rank two: the projector is not the identity
+    weights = jnp.asarray(rng.normal(size=(3, 3)))
+    cutoff = jnp.asarray(1e-12)
+
+    def total(x: jnp.ndarray) -> jnp.ndarray:
+        moved = jnp.asarray(k) + x  # K K^T stays rank two, so the projector moves smoothly
+        g = moved @ moved.T
+        return jnp.sum(_linalg.psd_range_projector(g, cutoff) * weights) + jnp.sum(_linalg.psd_pinv(g, cutoff) * weights)
+
+    x = jnp.zeros((3, 2))
+    forward, reverse = jax.jacfwd(total)(x), jax.jacrev(total)(x)
+    np.testing.assert_allclose(forward, reverse, rtol=1e-10, atol=1e-12)
+    h = 1e-6
+    for i in range(3):
+        for j in range(2):
+            unit = jnp.zeros((3, 2)).at[i, j].set(1.0)
+            np.testing.assert_allclose(forward[i, j], (total(x + h * unit) - total(x - h * unit)) / (2 * h), rtol=1e-5, atol=1e-7)
+    assert bool(jnp.all(jnp.isfinite(jax.grad(lambda g: jnp.sum(_linalg.psd_range_projector(g, cutoff)))(jnp.zeros((3, 3))))))

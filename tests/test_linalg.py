@@ -17,6 +17,16 @@ from jaxscore import _linalg
 RNG_SEED = 7
 
 
+def _check_gradient(fn, x: jnp.ndarray, rtol: float = 1e-6, atol: float = 1e-8) -> None:  # noqa: ANN001
+    """``jacfwd`` equals ``jacrev``, and both match central differences at every entry of ``x``."""
+    forward, reverse = jax.jacfwd(fn)(x), jax.jacrev(fn)(x)
+    np.testing.assert_allclose(forward, reverse, rtol=1e-10, atol=1e-12)
+    h = 1e-6
+    for index in np.ndindex(*x.shape):
+        unit = jnp.zeros_like(x).at[index].set(1.0)
+        np.testing.assert_allclose(forward[index], (fn(x + h * unit) - fn(x - h * unit)) / (2 * h), rtol=rtol, atol=atol)
+
+
 def _random_grams(rng: np.random.Generator, count: int) -> list[np.ndarray]:
     """PSD ``2 x 2`` Grams of every kind: full rank, rank one (exactly and up to
     rounding), zero, multiples of the identity, and widely spread eigenvalues."""
@@ -120,13 +130,7 @@ def test_vector_closed_forms_have_finite_gradients_matching_finite_differences()
         return _linalg.singular_values(x)[0]
 
     for fn in (pinv_sum, sigma):
-        forward, reverse = jax.jacfwd(fn)(a), jax.jacrev(fn)(a)
-        np.testing.assert_allclose(forward, reverse, rtol=1e-12)
-        h = 1e-6
-        for index in range(5):
-            unit = jnp.zeros_like(a).at[0, index].set(1.0)
-            central = (fn(a + h * unit) - fn(a - h * unit)) / (2 * h)
-            np.testing.assert_allclose(forward[0, index], central, rtol=1e-6, atol=1e-8)
+        _check_gradient(fn, a)
     # At zero: finite (zero) gradients, not NaN.
     assert bool(jnp.all(jnp.isfinite(jax.grad(sigma)(jnp.zeros((1, 5))))))
     assert bool(jnp.all(jnp.isfinite(jax.grad(pinv_sum)(jnp.zeros((1, 5))))))
@@ -143,14 +147,7 @@ def test_2x2_range_projector_gradient_matches_finite_differences_and_vmap():
         g = gram + (x + x.T) / 2
         return jnp.sum(_linalg.psd_pinv(g, cutoff) * weights) + jnp.sum(_linalg.psd_range_projector(g, cutoff) * weights)
 
-    x = jnp.zeros((2, 2))
-    forward, reverse = jax.jacfwd(total)(x), jax.jacrev(total)(x)
-    np.testing.assert_allclose(forward, reverse, rtol=1e-10, atol=1e-12)
-    h = 1e-6
-    for i in range(2):
-        for j in range(2):
-            unit = jnp.zeros((2, 2)).at[i, j].set(1.0)
-            np.testing.assert_allclose(forward[i, j], (total(x + h * unit) - total(x - h * unit)) / (2 * h), rtol=1e-6, atol=1e-8)
+    _check_gradient(total, jnp.zeros((2, 2)))
     # Rank one (a planar contact whose K K^T is singular): the gradient stays finite.
     singular = jnp.asarray(np.outer(k[0], k[0])[:2, :2])
     grad = jax.grad(lambda g: jnp.sum(_linalg.psd_range_projector(g, cutoff) * weights))(singular)
@@ -236,12 +233,5 @@ def test_3x3_range_projector_gradient_matches_finite_differences():
         g = moved @ moved.T
         return jnp.sum(_linalg.psd_range_projector(g, cutoff) * weights) + jnp.sum(_linalg.psd_pinv(g, cutoff) * weights)
 
-    x = jnp.zeros((3, 2))
-    forward, reverse = jax.jacfwd(total)(x), jax.jacrev(total)(x)
-    np.testing.assert_allclose(forward, reverse, rtol=1e-10, atol=1e-12)
-    h = 1e-6
-    for i in range(3):
-        for j in range(2):
-            unit = jnp.zeros((3, 2)).at[i, j].set(1.0)
-            np.testing.assert_allclose(forward[i, j], (total(x + h * unit) - total(x - h * unit)) / (2 * h), rtol=1e-5, atol=1e-7)
+    _check_gradient(total, jnp.zeros((3, 2)), rtol=1e-5, atol=1e-7)
     assert bool(jnp.all(jnp.isfinite(jax.grad(lambda g: jnp.sum(_linalg.psd_range_projector(g, cutoff)))(jnp.zeros((3, 3))))))

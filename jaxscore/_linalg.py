@@ -107,9 +107,8 @@ def psd_range_projector(gram: Float[Array, "k k"], cutoff: Float[Array, ""]) -> 
 def _psd_range_projector_and_pinv(gram: Array, cutoff: Array) -> tuple[Array, Array]:
     """``(P, G^+)`` of :func:`psd_range_projector` and :func:`psd_pinv` (no derivative of its own)."""
     k = gram.shape[0]
-    if k == 1:
-        kept = gram[0, 0] > cutoff
-        return jnp.where(kept, 1.0, 0.0) * jnp.ones_like(gram), jnp.where(kept, 1.0 / jnp.where(kept, gram, 1.0), 0.0)
+    if k == 1:  # its own eigenvalue, eigenvector 1
+        return _projector_and_pinv_from_eigh(gram[0], jnp.ones_like(gram), cutoff)
     if k == 2:
         return _psd_range_projector_and_pinv_2x2(gram, cutoff)
     if k == 3:
@@ -159,6 +158,8 @@ def jacobi_eigh_3x3(gram: Float[Array, "3 3"]) -> tuple[Float[Array, " 3"], Floa
     at repeated eigenvalues. Not differentiated (callers' custom JVPs use only the
     resulting projector and pseudo-inverse). Unsorted.
     """
+    if gram.shape != (3, 3):
+        raise ValueError(f"gram: expected shape (3, 3), got {gram.shape}")
     a = [[gram[0, 0], gram[0, 1], gram[0, 2]], [gram[0, 1], gram[1, 1], gram[1, 2]], [gram[0, 2], gram[1, 2], gram[2, 2]]]
     one, zero = jnp.ones_like(gram[0, 0]), jnp.zeros_like(gram[0, 0])
     v = [[one, zero, zero], [zero, one, zero], [zero, zero, one]]

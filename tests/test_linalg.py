@@ -235,3 +235,8 @@ def test_3x3_range_projector_gradient_matches_finite_differences():
 
     _check_gradient(total, jnp.zeros((3, 2)), rtol=1e-5, atol=1e-7)
     assert bool(jnp.all(jnp.isfinite(jax.grad(lambda g: jnp.sum(_linalg.psd_range_projector(g, cutoff)))(jnp.zeros((3, 3))))))
+
+
+def test_jacobi_eigh_3x3_rejects_other_shapes():
+    with pytest.raises(ValueError, match=r"gram: expected shape \(3, 3\), got \(2, 2\)"):
+        _linalg.jacobi_eigh_3x3(jnp.eye(2))

@@ -19,7 +19,14 @@ weights and solver), so the ratio holds on a machine whose speed drifts.
   S_slide)`` of the screening and the ascents with ``S_crash`` from the principal
   angles (``optimize._objective.crash_from_angles``, the code) against the core's
   ``jaxscore.crash_score`` (the code before the eighteenth session), swapped in by
-  :func:`_margin_variant`. Also compares the best S_crash of every problem.
+  :func:`_margin_variant`. Also compares the best S_crash of every problem;
+* ``widths``: not an option but a code path, the lane counts the host chooses
+  (``optimize._lanes``: the pool's widths, and the padded sizes of the margin LPs,
+  the re-scored candidates and the second round) from a power-of-two ladder (the
+  code) against the code of ``--before`` (default ``8be96ba``, the twenty-third
+  session's: the pool starting at the count of lanes that need steps and halving,
+  the other sizes 25 % apart), read from git and swapped in by
+  :func:`_widths_variant`. Also compares the best S_crash of every problem.
 
 For each listed shape group: the batch time (median of ``--repeats``), the alone
 time of its first ``--single`` problems (median of 3 calls each, then the median
@@ -38,15 +45,21 @@ Usage::
         --guards benchmarks/results/optimize_cpu_d2 --out benchmarks/results/skip_cpu_d2
     .venv/bin/python benchmarks/bench_search_options.py --compare margin --dims 2 --groups all \
         --guards benchmarks/results/optimize_cpu_d2 --out benchmarks/results/margin_cpu_d2
+    .venv/bin/python benchmarks/bench_search_options.py --compare widths --dims 2 --groups all \
+        --guards benchmarks/results/optimize_cpu_d2 --out benchmarks/results/widths_cpu_d2
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import functools
 import os
+import subprocess
 import sys
 import time
+import types
+from pathlib import Path
 
 import jax
 
@@ -66,6 +79,7 @@ from optimize._frames import params_to_action  # noqa: E402
 from optimize._velocity import slide_scores  # noqa: E402
 
 search_module = sys.modules["optimize.search"]  # `import optimize.search` gives the function
+ROOT = Path(__file__).resolve().parent.parent
 
 
 def _seconds(fn) -> float:  # noqa: ANN001
@@ -113,13 +127,52 @@ def _margin_variant(on: bool):  # noqa: ANN201
             setattr(search_module, name, value)
 
 
+def _quarter_ladder(count: int) -> int:
+    """The padded size before the power-of-two ladder: 1, 2, 4, 8, then ``2^k * (1,
+    1.25, 1.5 or 1.75)``."""
+    size = 1
+    while size < count:
+        size += size if size < 8 else (1 << (size.bit_length() - 1)) // 4
+    return size
+
+
+@functools.cache
+def _lanes_before(commit: str):  # noqa: ANN202
+    """``optimize/_lanes.py`` as it was at ``commit`` (from git), as a module of the package."""
+    source = subprocess.run(
+        ["git", "show", f"{commit}:optimize/_lanes.py"], cwd=ROOT, check=True, capture_output=True, text=True
+    ).stdout
+    module = types.ModuleType("optimize._lanes_before")
+    module.__package__ = "optimize"
+    exec(compile(source, f"{commit}:optimize/_lanes.py", "exec"), module.__dict__)  # noqa: S102
+    return module
+
+
+@contextlib.contextmanager
+def _widths_variant(on: bool, before: str):  # noqa: ANN201
+    """Run ``optimize.search`` with the code's lane counts (``on``) or those of ``before``."""
+    saved = {name: getattr(search_module, name) for name in ("solve_lanes", "_padded_size")}
+    if not on:
+        search_module.solve_lanes = _lanes_before(before).solve_lanes
+        search_module._padded_size = _quarter_ladder
+    try:
+        yield
+    finally:
+        for name, value in saved.items():
+            setattr(search_module, name, value)
+
+
 def _variant(args: argparse.Namespace, on: bool):  # noqa: ANN202
-    return _margin_variant(on) if args.compare == "margin" else contextlib.nullcontext()
+    if args.compare == "margin":
+        return _margin_variant(on)
+    if args.compare == "widths":
+        return _widths_variant(on, args.before)
+    return contextlib.nullcontext()
 
 
 def settings(args: argparse.Namespace) -> dict[bool, dict]:
     """The option's keyword arguments, on (``True``) and off."""
-    if args.compare == "margin":
+    if args.compare in ("margin", "widths"):
         return {True: {}, False: {}}
     if args.compare == "rescore":
         return {True: dict(rescore=True), False: dict(rescore=False)}
@@ -162,7 +215,7 @@ def run_group(problems: list, args: argparse.Namespace, guards: np.ndarray | Non
             result[f"guards_positive_{on}"] = int((positive & guards).sum())
     if guards is not None:
         result["guards"] = int(guards.sum())
-    if args.compare == "margin":
+    if args.compare in ("margin", "widths"):
         gap = crash[True] - crash[False]
         result["crash_moved"] = int(np.sum(np.abs(gap) > 1e-9))
         result["crash_gap_min"], result["crash_gap_max"] = float(gap.min()), float(gap.max())
@@ -192,7 +245,8 @@ def run_group(problems: list, args: argparse.Namespace, guards: np.ndarray | Non
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--compare", choices=("rescore", "ascent", "retry", "skip", "margin"), default="rescore")
+    parser.add_argument("--compare", choices=("rescore", "ascent", "retry", "skip", "margin", "widths"), default="rescore")
+    parser.add_argument("--before", default="8be96ba", help="--compare widths: the commit whose optimize/_lanes.py is off")
     parser.add_argument("--ascent-steps", type=int, default=100, help="--compare ascent: the steps when on")
     parser.add_argument("--guards", default=None, help="bench_optimize.py --out prefix: count problems where a baseline met its guards")
     parser.add_argument("--dims", type=int, default=2)
@@ -215,6 +269,8 @@ def main(argv: list[str] | None = None) -> int:
     option = {True: settings(args)[True], False: settings(args)[False]}
     if args.compare == "margin":
         option = {True: "S_crash of the velocity margin from crash_from_angles", False: "from jaxscore.crash_score"}
+    if args.compare == "widths":
+        option = {True: "power-of-two lane counts", False: f"optimize/_lanes.py of {args.before}, sizes 25 % apart"}
     lines = [f"d={args.dims}, {args.restarts} restarts; on: {option[True]}, off: {option[False]}, interleaved in one process;"
              f" load1 {os.getloadavg()[0]:.2f} at start",
              "n_a n_av problems | all positive on / off | where a baseline meets its guards: positive on / off of count"
@@ -238,6 +294,11 @@ def main(argv: list[str] | None = None) -> int:
                         f" median {row['certified_crash_gap_median']:.2e}, {row['certified_crash_below_1e-3']} below -1e-3"
                         if "certified" in row else ""))
         print(lines[-1], flush=True)
+        # Another group has other shapes: drop this group's executables. Each holds
+        # memory maps, and at Linux's vm.max_map_count (65530) XLA:CPU's LLVM fails
+        # with "Cannot allocate memory": the widths compare (both variants' widths
+        # compiled) did at the fifth planar group before this line.
+        jax.clear_caches()
     if len(rows) > 1:
         total = {k: sum(r[k] for r in rows) for k in rows[0]
                  if k.startswith(("positive", "guards", "count", "retried")) or k in ("certified", "certified_crash_below_1e-3", "crash_moved")}

@@ -11,8 +11,11 @@ Here each ``(problem, start)`` pair is a *lane*. A compiled ``advance`` runs
 finished lane is left unchanged, as ``vmap(while_loop)`` does); between segments the
 host hands each finished slot the next waiting lane. The lane pool is on the device
 and updated in place (donated), so a segment only gathers and scatters its slots.
-When fewer lanes are left than slots, the width halves (one more compilation per
-width, down to ``min_width``).
+The widths are powers of two (:func:`padded_size`), never a count of lanes: the pool
+starts with the largest that the waiting lanes fill, and once none is waiting and
+the running lanes fit half the slots, it moves them to the smallest that holds them
+(down to ``min_width``). So a batch compiles a few widths, and a later batch of the
+same shapes, whatever its data, reuses them.
 
 Every lane goes through exactly the steps :func:`optimize._solve.run_stage` would
 give it, so the results are those of ``vmap(solve)``.
@@ -76,6 +79,24 @@ def _advance(
     return states, _finished(advanced, solver)
 
 
+def padded_size(count: int) -> int:
+    """``count`` (>= 1) rounded up to a power of two.
+
+    Every lane count the host chooses from the data (the pool's widths, the OCHS
+    starts' margin LPs, the re-scored candidates, the second round) is padded to this
+    ladder, so one compilation per size serves every later batch of the same shapes:
+    with one size per doubling, new data seldom needs a new one. Compiling a size costs
+    seconds (a planar pool width about 5 s, a second round's pipeline about 50 s), so
+    that is worth the padded rows' compute (at most as many again).
+    """
+    return 1 << max(0, count - 1).bit_length()
+
+
+def ladder_floor(count: int) -> int:
+    """The largest :func:`padded_size` value ``<= count`` (``count >= 1``)."""
+    return 1 << (count.bit_length() - 1)
+
+
 def solve_lanes(
     problems: ActionProblem,
     lane_problem: Int[Array, " L"],
@@ -96,7 +117,10 @@ def solve_lanes(
       starts: ``(L, ...)`` the start of each lane.
       weights: objective weights (shared).
       solver: a :func:`optimize.make_solver` result.
-      width: lanes stepped at once (the compiled batch).
+      width: the most lanes stepped at once. The pool's widths (the compiled
+        batches) are values of :func:`padded_size`'s ladder, at most ``width``, so
+        they depend on no lane count: another batch of the same shapes reuses
+        every compiled width.
       segment: steps between refills (the host reads the finished flags after each).
       min_width: the smallest width the pool shrinks to as it drains.
       progress: a tqdm bar of finished lanes on stderr.
@@ -111,7 +135,10 @@ def solve_lanes(
         states = states._replace(done=states.done | jnp.asarray(skip))
     done = np.array(_finished(states, solver))  # a writable copy
     waiting = np.flatnonzero(~done)  # in lane order; handed out from the front
-    width = max(1, min(width, waiting.size)) if waiting.size else 0
+    # The largest ladder width the lanes fill; the lanes beyond it wait for a slot
+    # (refilling kept a planar pool busier than starting every lane at once and
+    # idling the finished ones' slots: docs/optimize.md, "Batches").
+    width = ladder_floor(min(width, waiting.size)) if waiting.size else 0
     bar = None
     if progress:
         from tqdm import tqdm
@@ -134,13 +161,13 @@ def solve_lanes(
         slots[free] = waiting[: free.size]
         waiting = waiting[free.size :]
         running = int(np.sum(~finished)) + free.size
-        if not waiting.size and running and running <= width // 2 and width // 2 >= min_width:
-            # Drain: keep the running lanes, in half the slots.
+        target = max(min_width, padded_size(running)) if running else width
+        if not waiting.size and target < width:
+            # Drain: the running lanes in the ladder width that holds them; the other
+            # slots repeat a finished lane (a no-op).
             live = slots[~done[slots]]
-            width //= 2
-            while width // 2 >= max(min_width, live.size):
-                width //= 2
-            filler = np.flatnonzero(done)[0]  # a finished lane: stepping it is a no-op
+            filler = np.flatnonzero(done)[0]
+            width = target
             slots = np.concatenate([live, np.full(width - live.size, filler)]).astype(np.int32)
     if bar is not None:
         bar.close()

@@ -63,7 +63,7 @@ from jaxscore._types import Action
 
 from ._frames import ActionParams, _force_parameter, block_mask, cayley, params_from_action, params_to_action, random_params
 from ._objective import Weights, crash_from_angles, crash_surrogate
-from ._lanes import _gather, _scatter, _take, solve_lanes
+from ._lanes import _gather, _scatter, _take, padded_size, solve_lanes
 from ._solve import (
     RESULTS,
     Solution,
@@ -688,16 +688,7 @@ def _with_restart_axis(tree: Any) -> Any:
     return jax.tree.map(lambda x: x[:, None], tree)
 
 
-def _padded_size(count: int) -> int:
-    """``count`` rounded up to 1, 2, 4 or 8, or above 8 to ``2^k * (1, 1.25, 1.5 or
-    1.75)``: at most 25 % padding there and four compiled sizes per doubling. Small
-    counts are the common case (a second round takes about 1 % of the benchmark's
-    problems, the command line one problem), so they are not padded to 8."""
-    size = 1
-    while size < count:
-        octave = 1 << (size.bit_length() - 1)
-        size += size if size < 8 else octave // 4
-    return size
+_padded_size = padded_size  # the ladder of every host-chosen lane count (optimize._lanes)
 
 
 def _padded_rows(wanted: np.ndarray) -> np.ndarray:

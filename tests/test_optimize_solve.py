@@ -631,17 +631,52 @@ def test_retry_takes_the_problems_that_fail_on_velocity_alone_and_rescues_them()
             np.testing.assert_array_equal(np.asarray(leaf), np.asarray(original))
 
 
-def test_padded_sizes_are_few_and_waste_little():
-    """The host-chosen lane calls (re-score, ascent, second round) pad their count to
-    few sizes (one compilation each): 1, 2, 4, 8, then at most 25 % padding."""
+def test_padded_sizes_are_powers_of_two():
+    """The host-chosen lane counts (pool widths, margin LPs, re-score, second round)
+    pad to powers of two: one compilation per doubling, at most twice the count."""
+    from optimize._lanes import ladder_floor
     from optimize.search import _padded_rows, _padded_size
 
     sizes = [_padded_size(count) for count in range(1, 301)]
-    assert sizes[:9] == [1, 2, 4, 4, 8, 8, 8, 8, 10]
+    assert sizes[:9] == [1, 2, 4, 4, 8, 8, 8, 8, 16]
     for count, size in enumerate(sizes, start=1):
-        assert count <= size and (size <= 8 or size <= 1.25 * count + 1e-9), (count, size)
-    assert sizes == sorted(sizes) and len(set(sizes)) == 25  # 1, 2, 4, then four per doubling from 8 to 320
+        assert count <= size < 2 * count and ladder_floor(count) <= count < 2 * ladder_floor(count), count
+        assert ladder_floor(size) == size
+    assert sizes == sorted(sizes) and len(set(sizes)) == 10  # 1, 2, 4, ..., 512
     np.testing.assert_array_equal(_padded_rows(np.array([5, 9, 11])), [5, 9, 11, 5])
+
+
+def test_lane_pool_widths_depend_on_no_lane_count(monkeypatch):
+    """solve_lanes steps its pool only at power-of-two widths, whatever the number of
+    lanes that need steps (5, 6 or 7 here, the rest skipped): the widths a batch
+    compiles are from a ladder, not from its data, and each lane still gets the
+    steps vmap(solve) gives it (refilled from a pool of 4, then drained)."""
+    import optimize._lanes as lanes_module
+    from optimize._lanes import solve_lanes
+    from optimize._solve import solution_of
+
+    problem = block_problem(p_x=0.1)
+    lanes = 7
+    starts = random_starts(problem, jax.random.key(3), count=lanes, b_D=1.0)
+    stacked = jax.tree.map(lambda x: x[None], problem)
+    lane_problem = jnp.zeros(lanes, jnp.int32)
+    reference = solve_restarts(problem, starts, WEIGHTS)
+    original = lanes_module._advance
+    seen: set[int] = set()
+
+    def recording(states, slots, *rest, **options):
+        seen.add(int(slots.shape[0]))
+        return original(states, slots, *rest, **options)
+
+    monkeypatch.setattr(lanes_module, "_advance", recording)
+    for live in range(lanes - 2, lanes + 1):
+        skip = np.arange(lanes) >= live
+        states = solve_lanes(stacked, lane_problem, starts, WEIGHTS, default_solver(), width=64, segment=2, min_width=1, skip=skip)
+        pooled = jax.vmap(lambda state: solution_of(state, problem, WEIGHTS))(states)
+        np.testing.assert_array_equal(np.asarray(pooled.status)[:live], np.asarray(reference.status)[:live])
+        np.testing.assert_allclose(np.asarray(pooled.objective)[:live], np.asarray(reference.objective)[:live], rtol=1e-9)
+        assert not np.any(np.asarray(states.step)[live:])  # skipped lanes never stepped
+    assert seen and all(width & (width - 1) == 0 for width in seen), seen
 
 
 def test_search_batch_without_rescore_never_rescores_and_matches_the_single_search(monkeypatch):

@@ -24,6 +24,8 @@ as fast (docs/optimize.md, "Closed forms"; ``benchmarks/bench_lanes_ab.py
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
@@ -34,12 +36,97 @@ def rank_rtol(dtype: jnp.dtype, rows: int, cols: int) -> float:
     return 10.0 * max(rows, cols, 1) * float(jnp.finfo(dtype).eps)
 
 
+# XLA's CUDA SVD is cuSOLVER's batched Jacobi (one launch for the whole batch) only
+# for matrices of at most 32 rows and columns; a larger one is factored matrix by
+# matrix. On an H100, 800 SVDs of 33 x 12 took 428 ms against 1.3 ms for 32 x 12
+# (``benchmarks/gpu_linalg_sizes.py``; docs/optimize.md, Benchmark, "GPU, planar
+# (twenty-fourth session)").
+# A tall matrix's SVD is that of its QR factor ``R`` (``A = Q R``, ``Q`` with
+# orthonormal columns), which is square: on GPUs the shapes past the limit (with
+# the other side within it) go through QR. Elsewhere LAPACK takes any shape, and a
+# QR first was slower on this CPU (``pinv`` of 800 32 x 33: 135 ms against 114 ms),
+# so ``jax.lax.platform_dependent`` keeps the direct path there.
+BATCHED_SVD_LIMIT = 32
+
+
+def _past_batched_svd_limit(a: Array) -> bool:
+    return max(a.shape) > BATCHED_SVD_LIMIT >= min(a.shape)
+
+
+def _on_gpus_through_qr(a: Array, direct, through_qr):  # noqa: ANN001, ANN202
+    """``through_qr(a)`` on CUDA and ROCm GPUs, ``direct(a)`` on other platforms."""
+    return jax.lax.platform_dependent(a, default=direct, cuda=through_qr, rocm=through_qr)
+
+
+def _reduced_svd(a: Array) -> tuple[Array, Array, Array]:
+    """``jnp.linalg.svd(a, full_matrices=False)``, through QR on GPUs past
+    :data:`BATCHED_SVD_LIMIT`. Only for forward passes: derivatives through QR are
+    not finite at rank deficiency."""
+    direct = functools.partial(jnp.linalg.svd, full_matrices=False)
+    return _on_gpus_through_qr(a, direct, _reduced_svd_through_qr) if _past_batched_svd_limit(a) else direct(a)
+
+
+def _reduced_svd_through_qr(a: Array) -> tuple[Array, Array, Array]:
+    if a.shape[0] < a.shape[1]:
+        u, sigma, vt = _reduced_svd_through_qr(a.T)
+        return vt.T, sigma, u.T
+    q, r = jnp.linalg.qr(a, mode="reduced")
+    u, sigma, vt = jnp.linalg.svd(r, full_matrices=False)
+    return q @ u, sigma, vt
+
+
+def singular_values_and_right_vectors(a: Float[Array, "m n"]) -> tuple[Float[Array, " n"], Float[Array, "n n"]]:
+    """``jnp.linalg.svd(a, full_matrices=True)[1:]`` of a tall or square ``a``
+    (``m >= n``): every singular value and all ``n`` right singular vectors. On GPUs,
+    past :data:`BATCHED_SVD_LIMIT` rows, it factors ``a``'s QR ``R`` instead (the same
+    values and right vectors); no derivative is taken through it."""
+    m, n = a.shape
+    if m < n:
+        raise ValueError(f"a: expected a tall or square matrix (rows >= columns), got shape {a.shape}")
+    direct = _values_and_right_vectors
+    return _on_gpus_through_qr(a, direct, _values_and_right_vectors_through_qr) if _past_batched_svd_limit(a) else direct(a)
+
+
+def _values_and_right_vectors(a: Array) -> tuple[Array, Array]:
+    _, sigma, vt = jnp.linalg.svd(a, full_matrices=True)
+    return sigma, vt
+
+
+def _values_and_right_vectors_through_qr(a: Array) -> tuple[Array, Array]:
+    return _values_and_right_vectors(jnp.linalg.qr(a, mode="r"))
+
+
+def _pinv_from_svd(u: Array, sigma: Array, vt: Array, cutoff: Array) -> Array:
+    kept = sigma > cutoff
+    inverse = jnp.where(kept, 1.0 / jnp.where(kept, sigma, 1.0), 0.0)
+    return (vt.T * inverse[None, :]) @ u.T
+
+
 def pinv(a: Float[Array, "m n"]) -> Float[Array, "n m"]:
     """Moore-Penrose pseudo-inverse with the project's rank tolerance."""
     m, n = a.shape
     if m == 0 or n == 0:
         return jnp.zeros((n, m), a.dtype)
-    return jnp.linalg.pinv(a, rtol=rank_rtol(a.dtype, m, n))
+    rtol = rank_rtol(a.dtype, m, n)
+    direct = functools.partial(jnp.linalg.pinv, rtol=rtol)
+    return _on_gpus_through_qr(a, direct, functools.partial(_pinv_through_qr, rtol=rtol)) if _past_batched_svd_limit(a) else direct(a)
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(1,))
+def _pinv_through_qr(a: Array, rtol: float) -> Array:
+    """:func:`pinv` on GPUs past :data:`BATCHED_SVD_LIMIT`: ``A^+ = R^+ Q^T`` for
+    ``A = Q R`` (``Q^T Q = I``; the Penrose conditions hold). ``R``'s singular values
+    are ``A``'s, so the cutoff is the same; the derivative is ``jnp.linalg.pinv``'s
+    (Golub-Pereyra), not one through QR."""
+    u, sigma, vt = _reduced_svd_through_qr(a)
+    return _pinv_from_svd(u, sigma, vt, rtol * sigma[0])
+
+
+@_pinv_through_qr.defjvp
+def _pinv_through_qr_jvp(rtol: float, primals: tuple[Array], tangents: tuple[Array]) -> tuple[Array, Array]:
+    (a,), (a_dot,) = primals, tangents
+    p = _pinv_through_qr(a, rtol)
+    return p, _pinv_tangent(a, a_dot, p)
 
 
 @jax.custom_jvp
@@ -66,10 +153,7 @@ def _pinv_with_cutoff(a: Array, cutoff: Array) -> Array:
 
 
 def _pinv_with_cutoff_svd(a: Array, cutoff: Array) -> Array:
-    u, sigma, vt = jnp.linalg.svd(a, full_matrices=False)
-    kept = sigma > cutoff
-    inverse = jnp.where(kept, 1.0 / jnp.where(kept, sigma, 1.0), 0.0)
-    return (vt.T * inverse[None, :]) @ u.T
+    return _pinv_from_svd(*_reduced_svd(a), cutoff)
 
 
 @pinv_with_cutoff.defjvp
@@ -77,11 +161,15 @@ def _pinv_with_cutoff_jvp(primals: tuple[Array, Array], tangents: tuple[Array, A
     a, cutoff = primals
     a_dot, _ = tangents  # the cutoff is a rank decision: no derivative
     p = pinv_with_cutoff(a, cutoff)
+    return p, _pinv_tangent(a, a_dot, p)
+
+
+def _pinv_tangent(a: Array, a_dot: Array, p: Array) -> Array:
+    """The pseudo-inverse's derivative at constant rank (Golub & Pereyra 1973)."""
     # dP = -P dA P + P P^T dA^T (I - A P) + (I - P A) dA^T P^T P
     left = jnp.eye(a.shape[1], dtype=a.dtype) - p @ a
     right = jnp.eye(a.shape[0], dtype=a.dtype) - a @ p
-    p_dot = -p @ a_dot @ p + p @ (p.T @ (a_dot.T @ right)) + left @ (a_dot.T @ (p.T @ p))
-    return p, p_dot
+    return -p @ a_dot @ p + p @ (p.T @ (a_dot.T @ right)) + left @ (a_dot.T @ (p.T @ p))
 
 
 def row_space_projector(a: Float[Array, "m n"]) -> Float[Array, "n n"]:

@@ -65,7 +65,7 @@ def _null_rows(matrix: Array, count: int) -> Array:
     """``count`` orthonormal rows spanning (part of) ``Null(matrix)``: the right singular
     vectors right after the numerical rank (MATLAB ``null``'s order)."""
     m, n = matrix.shape
-    _, sigma, vt = jnp.linalg.svd(jnp.concatenate([matrix, jnp.zeros((max(n - m, 0), n), matrix.dtype)]), full_matrices=True)
+    sigma, vt = _linalg.singular_values_and_right_vectors(jnp.concatenate([matrix, jnp.zeros((max(n - m, 0), n), matrix.dtype)]))
     tol = rank_tolerance(matrix.dtype) * jnp.maximum(sigma[0], 1.0)
     rank = jnp.sum(sigma > tol).astype(jnp.int32)
     start = jnp.minimum(rank, n - count)
@@ -218,10 +218,10 @@ def _ochs_rows(problem: ActionProblem) -> Array:
     tol = rank_tolerance(dtype)
 
     # U = Null(N) (rows), masked to its dimension; its actuated part spans Row(U_a).
-    _, sigma_n, vt_n = jnp.linalg.svd(jnp.concatenate([natural, jnp.zeros((n, n), dtype)]), full_matrices=True)
+    sigma_n, vt_n = _linalg.singular_values_and_right_vectors(jnp.concatenate([natural, jnp.zeros((n, n), dtype)]))
     rank_n = jnp.sum(sigma_n > tol * jnp.maximum(sigma_n[0], 1.0)).astype(jnp.int32)
     U = jnp.where((jnp.arange(n, dtype=jnp.int32) >= rank_n)[:, None], vt_n, 0.0)
-    _, sigma_a, vt_a = jnp.linalg.svd(jnp.concatenate([U[:, n_u:], jnp.zeros((max(n_a - n, 0), n_a), dtype)]), full_matrices=True)
+    sigma_a, vt_a = _linalg.singular_values_and_right_vectors(jnp.concatenate([U[:, n_u:], jnp.zeros((max(n_a - n, 0), n_a), dtype)]))
     q = jnp.sum(sigma_a > tol).astype(jnp.int32)  # rows(U_bar)
     U_bar = jnp.where((jnp.arange(n_a, dtype=jnp.int32) < q)[:, None], vt_a, 0.0)  # (n_a, n_a), rows >= q zero
 

@@ -240,3 +240,81 @@ def test_3x3_range_projector_gradient_matches_finite_differences():
 def test_jacobi_eigh_3x3_rejects_other_shapes():
     with pytest.raises(ValueError, match=r"gram: expected shape \(3, 3\), got \(2, 2\)"):
         _linalg.jacobi_eigh_3x3(jnp.eye(2))
+
+
+def _tall_and_wide(rng: np.random.Generator) -> list[np.ndarray]:
+    """Matrices past ``BATCHED_SVD_LIMIT`` rows or columns (through QR): full rank,
+    rank two, zero, and their transposes."""
+    found = []
+    for rows, cols in [(33, 5), (40, 12), (50, 32)]:
+        full = rng.normal(size=(rows, cols)) * 10.0 ** rng.uniform(-2, 2)
+        low = rng.normal(size=(rows, 2)) @ rng.normal(size=(2, cols))
+        for a in (full, low, np.zeros((rows, cols))):
+            found += [a, a.T.copy()]
+    return found
+
+
+def test_pinv_past_the_batched_svd_limit_matches_numpy():
+    """The GPUs' path through QR (called directly: this CPU takes the direct one) and
+    the platform's path both give numpy's pseudo-inverse."""
+    rng = np.random.default_rng(RNG_SEED)
+    for a in _tall_and_wide(rng):
+        rtol = _linalg.rank_rtol(jnp.float64, *a.shape)
+        expected = np.linalg.pinv(a, rcond=rtol)
+        scale = max(1.0, float(np.abs(expected).max()))
+        np.testing.assert_allclose(_linalg._pinv_through_qr(jnp.asarray(a), rtol), expected, atol=1e-10 * scale)
+        np.testing.assert_allclose(_linalg.pinv(jnp.asarray(a)), expected, atol=1e-10 * scale)
+        cutoff = 1e-3 * max(1.0, float(np.linalg.norm(a, 2)))
+        u, sigma, vt = np.linalg.svd(a, full_matrices=False)
+        kept = sigma > cutoff
+        expected = (vt[kept].T / sigma[kept]) @ u[:, kept].T
+        through_qr = _linalg._pinv_from_svd(*_linalg._reduced_svd_through_qr(jnp.asarray(a)), jnp.asarray(cutoff))
+        np.testing.assert_allclose(through_qr, expected, atol=1e-10 * scale)
+        np.testing.assert_allclose(_linalg.pinv_with_cutoff(jnp.asarray(a), jnp.asarray(cutoff)), expected, atol=1e-10 * scale)
+
+
+@pytest.mark.skipif(jax.default_backend() != "cpu", reason="GPUs take the path through QR past the limit")
+@pytest.mark.parametrize("shape", [(32, 12), (33, 12)])
+def test_pinv_on_this_cpu_is_jax_pinv(shape):
+    """Within the limit on every platform, and past it on CPUs, :func:`pinv` is
+    ``jnp.linalg.pinv`` itself (bitwise)."""
+    a = jnp.asarray(np.random.default_rng(RNG_SEED).normal(size=shape))
+    np.testing.assert_array_equal(jax.jit(_linalg.pinv)(a), jax.jit(lambda x: jnp.linalg.pinv(x, rtol=_linalg.rank_rtol(a.dtype, *shape)))(a))
+
+
+def test_pinv_through_qr_has_jax_pinvs_finite_derivative():
+    rng = np.random.default_rng(RNG_SEED)
+    full = jnp.asarray(rng.normal(size=(34, 3)))
+    weights = jnp.asarray(rng.normal(size=(3, 34)))
+    rtol = _linalg.rank_rtol(full.dtype, 34, 3)
+    through_qr = jax.vmap(_linalg._pinv_through_qr, in_axes=(0, None))  # batched, as the lanes call it
+    _check_gradient(lambda x: jnp.sum(weights * through_qr(x[None], rtol)[0]), full)
+    _check_gradient(lambda x: jnp.sum(weights.T * through_qr(x[None], rtol)[0]), full.T)
+    # Rank deficient: no finite difference (the rank jumps), but the same derivative
+    # as jnp.linalg.pinv's (constant rank), and finite.
+    low = jnp.asarray(rng.normal(size=(34, 2)) @ rng.normal(size=(2, 3)))
+    ours = jax.jacfwd(lambda x: _linalg._pinv_through_qr(x, rtol))(low)
+    assert np.all(np.isfinite(ours))
+    np.testing.assert_allclose(ours, jax.jacfwd(lambda x: jnp.linalg.pinv(x, rtol=rtol))(low), atol=1e-9)
+    np.testing.assert_allclose(jax.jacrev(lambda x: _linalg._pinv_through_qr(x, rtol))(low), ours, atol=1e-9)
+    np.testing.assert_allclose(jax.jacfwd(_linalg.pinv)(low), ours, atol=1e-9)
+
+
+@pytest.mark.parametrize("shape", [(36, 12), (40, 3), (12, 12), (20, 5)])
+def test_singular_values_and_right_vectors_match_numpy(shape):
+    rng = np.random.default_rng(RNG_SEED)
+    rows, cols = shape
+    for a in (rng.normal(size=shape), rng.normal(size=(rows, 2)) @ rng.normal(size=(2, cols)), np.zeros(shape)):
+        # the platform's path and the GPUs' path through QR (called directly)
+        for sigma, vt in (_linalg.singular_values_and_right_vectors(jnp.asarray(a)),
+                          _linalg._values_and_right_vectors_through_qr(jnp.asarray(a))):
+            assert sigma.shape == (cols,) and vt.shape == (cols, cols)
+            np.testing.assert_allclose(sigma, np.linalg.svd(a, compute_uv=False), atol=1e-12 * max(1.0, np.abs(a).max()))
+            np.testing.assert_allclose(vt @ vt.T, np.eye(cols), atol=1e-12)
+            # |A v_i| = sigma_i for every right vector, whichever basis a repeated value gets
+            np.testing.assert_allclose(np.linalg.norm(a @ np.asarray(vt).T, axis=0), sigma, atol=1e-10 * max(1.0, np.abs(a).max()))
+
+
+def test_singular_values_and_right_vectors_rejects_wide_matrices():
+    with pytest.raises(ValueError, match=r"a: expected a tall or square matrix .* got shape \(3, 5\)"):
+        _linalg.singular_values_and_right_vectors(jnp.zeros((3, 5)))

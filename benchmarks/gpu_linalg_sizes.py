@@ -50,6 +50,24 @@ def _ops():
     }
 
 
+def _print_table(ops, shapes, batch: int, rng, label, width: int) -> None:  # noqa: ANN001
+    """One line per op: the median microseconds of a jitted ``vmap`` over ``batch``
+    random matrices of each shape."""
+    for name, op in ops.items():
+        compiled = jax.jit(jax.vmap(op))
+        cells = []
+        for m, n in shapes:
+            x = jnp.asarray(rng.standard_normal((batch, m, n)))
+            jax.block_until_ready(compiled(x))
+            times = []
+            for _ in range(20):
+                start = time.perf_counter()
+                jax.block_until_ready(compiled(x))
+                times.append(time.perf_counter() - start)
+            cells.append(f"{label(m, n)}: {1e6 * np.median(times):9.1f} us")
+        print(f"{name:{width}s} " + " | ".join(cells), flush=True)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--batch", type=int, default=800)
@@ -58,39 +76,16 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     print(f"jax {jax.__version__} on {jax.devices()[0]}; batch {args.batch}, float64", flush=True)
     rng = np.random.default_rng(0)
-    for name, op in _ops().items():
-        compiled = jax.jit(jax.vmap(op))
-        cells = []
-        for n in [int(s) for s in args.sizes.split(",")]:
-            x = jnp.asarray(rng.standard_normal((args.batch, n, n)))
-            jax.block_until_ready(compiled(x))
-            times = []
-            for _ in range(20):
-                start = time.perf_counter()
-                jax.block_until_ready(compiled(x))
-                times.append(time.perf_counter() - start)
-            cells.append(f"n={n}: {1e6 * np.median(times):9.1f} us")
-        print(f"{name:20s} " + " | ".join(cells), flush=True)
+    squares = [(int(n), int(n)) for n in args.sizes.split(",")]
+    _print_table(_ops(), squares, args.batch, rng, lambda m, n: f"n={n}", 20)
     shapes = [tuple(int(k) for k in shape.split("x")) for shape in args.shapes.split(",") if shape]
     rectangular = {
         "svd (values, full_matrices)": lambda x: jnp.linalg.svd(x, full_matrices=True)[1:],
         "svd of qr's R (values, vt)": lambda x: jnp.linalg.svd(jnp.linalg.qr(x, mode="r"))[1:],
         "jnp.linalg.pinv": lambda x: jnp.linalg.pinv(x, rtol=_linalg.rank_rtol(x.dtype, *x.shape)),
-        "_linalg.pinv (QR past 32)": _linalg.pinv,
+        "_linalg.pinv (QR on GPUs)": _linalg.pinv,
     }
-    for name, op in rectangular.items():
-        compiled = jax.jit(jax.vmap(op))
-        cells = []
-        for m, n in shapes:
-            x = jnp.asarray(rng.standard_normal((args.batch, m, n)))
-            jax.block_until_ready(compiled(x))
-            times = []
-            for _ in range(20):
-                start = time.perf_counter()
-                jax.block_until_ready(compiled(x))
-                times.append(time.perf_counter() - start)
-            cells.append(f"{m}x{n}: {1e6 * np.median(times):9.1f} us")
-        print(f"{name:30s} " + " | ".join(cells), flush=True)
+    _print_table(rectangular, shapes, args.batch, rng, lambda m, n: f"{m}x{n}", 30)
     return 0
 
 

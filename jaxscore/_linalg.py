@@ -62,7 +62,9 @@ def _reduced_svd(a: Array) -> tuple[Array, Array, Array]:
     """``jnp.linalg.svd(a, full_matrices=False)``, through QR on GPUs past
     :data:`BATCHED_SVD_LIMIT`. Only for forward passes: derivatives through QR are
     not finite at rank deficiency."""
-    direct = functools.partial(jnp.linalg.svd, full_matrices=False)
+    def direct(a: Array) -> tuple[Array, Array, Array]:
+        return tuple(jnp.linalg.svd(a, full_matrices=False))  # a tuple, as through QR (one pytree for both branches)
+
     return _on_gpus_through_qr(a, direct, _reduced_svd_through_qr) if _past_batched_svd_limit(a) else direct(a)
 
 
@@ -346,7 +348,25 @@ def singular_values(a: Float[Array, "m n"]) -> Float[Array, " k"]:
 
 
 def _singular_values_svd(a: Array) -> Array:
-    return jnp.linalg.svd(a, compute_uv=False)
+    direct = functools.partial(jnp.linalg.svd, compute_uv=False)
+    return _on_gpus_through_qr(a, direct, _singular_values_through_qr) if _past_batched_svd_limit(a) else direct(a)
+
+
+@jax.custom_jvp
+def _singular_values_through_qr(a: Array) -> Array:
+    """:func:`singular_values` on GPUs past :data:`BATCHED_SVD_LIMIT`: those of ``a``'s
+    QR factor ``R`` (of ``a^T``'s when ``a`` is wide). The derivative is
+    ``jnp.linalg.svd``'s, ``d sigma_i = u_i^T da v_i``, not one through QR (which is
+    not finite at rank deficiency)."""
+    tall = a if a.shape[0] >= a.shape[1] else a.T
+    return jnp.linalg.svd(jnp.linalg.qr(tall, mode="r"), compute_uv=False)
+
+
+@_singular_values_through_qr.defjvp
+def _singular_values_through_qr_jvp(primals: tuple[Array], tangents: tuple[Array]) -> tuple[Array, Array]:
+    (a,), (a_dot,) = primals, tangents
+    u, sigma, vt = _reduced_svd_through_qr(a)
+    return sigma, jnp.einsum("mi,mn,in->i", u, a_dot, vt)
 
 
 def safe_norm(x: Float[Array, "... k"], axis: int = -1) -> Float[Array, "..."]:

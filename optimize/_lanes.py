@@ -88,13 +88,23 @@ def padded_size(count: int) -> int:
     with one size per doubling, new data seldom needs a new one. Compiling a size costs
     seconds (a planar pool width about 5 s, a second round's pipeline about 50 s), so
     that is worth the padded rows' compute (at most as many again).
+
+    Raises:
+        ValueError: ``count`` is below 1 (no lane to pad).
     """
-    return 1 << max(0, count - 1).bit_length()
+    _check_lane_count(count)
+    return 1 << (count - 1).bit_length()
 
 
 def ladder_floor(count: int) -> int:
     """The largest :func:`padded_size` value ``<= count`` (``count >= 1``)."""
+    _check_lane_count(count)
     return 1 << (count.bit_length() - 1)
+
+
+def _check_lane_count(count: int) -> None:
+    if count < 1:
+        raise ValueError(f"count: expected a lane count >= 1, got {count}")
 
 
 def solve_lanes(

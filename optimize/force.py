@@ -165,9 +165,7 @@ def force_response(system: ContactSystem, action: Action) -> ForceResponse:
     cutoff = float(jnp.finfo(dtype).eps) ** 0.5
     if n_af == 0:
         return ForceResponse(lambda_0, gain, jnp.zeros(0, dtype), jnp.zeros((0, 0), dtype))
-    largest = jax.lax.stop_gradient(jnp.linalg.svd(residual_gain, compute_uv=False)[0])
-    rtol = jnp.minimum(cutoff / jnp.maximum(largest, cutoff), 1.0)
-    residual_gain_pinv = jnp.linalg.pinv(residual_gain, rtol=rtol)
+    residual_gain_pinv = _linalg.pinv_with_cutoff(residual_gain, jnp.asarray(cutoff, dtype))
     offset = -residual_gain_pinv @ residual_0
     basis = jnp.eye(n_af, dtype=dtype) - residual_gain_pinv @ residual_gain
     return ForceResponse(lambda_0, gain, offset, basis)

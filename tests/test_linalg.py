@@ -270,7 +270,8 @@ def test_pinv_past_the_batched_svd_limit_matches_numpy():
         expected = (vt[kept].T / sigma[kept]) @ u[:, kept].T
         through_qr = _linalg._pinv_from_svd(*_linalg._reduced_svd_through_qr(jnp.asarray(a)), jnp.asarray(cutoff))
         np.testing.assert_allclose(through_qr, expected, atol=1e-10 * scale)
-        np.testing.assert_allclose(_linalg.pinv_with_cutoff(jnp.asarray(a), jnp.asarray(cutoff)), expected, atol=1e-10 * scale)
+        # jitted: platform_dependent traces every platform's branch there (one pytree for both)
+        np.testing.assert_allclose(jax.jit(_linalg.pinv_with_cutoff)(jnp.asarray(a), jnp.asarray(cutoff)), expected, atol=1e-10 * scale)
 
 
 @pytest.mark.skipif(jax.default_backend() != "cpu", reason="GPUs take the path through QR past the limit")
@@ -318,3 +319,37 @@ def test_singular_values_and_right_vectors_match_numpy(shape):
 def test_singular_values_and_right_vectors_rejects_wide_matrices():
     with pytest.raises(ValueError, match=r"a: expected a tall or square matrix .* got shape \(3, 5\)"):
         _linalg.singular_values_and_right_vectors(jnp.zeros((3, 5)))
+
+
+def test_singular_values_and_right_vectors_under_vmap():
+    """Batched (as the baselines call it), both paths give each matrix's own values."""
+    rng = np.random.default_rng(RNG_SEED)
+    batch = jnp.asarray(rng.normal(size=(5, 36, 12)))
+    for fn in (_linalg.singular_values_and_right_vectors, _linalg._values_and_right_vectors_through_qr):
+        sigmas, vts = jax.jit(jax.vmap(fn))(batch)
+        assert sigmas.shape == (5, 12) and vts.shape == (5, 12, 12)
+        for a, sigma, vt in zip(np.asarray(batch), np.asarray(sigmas), np.asarray(vts)):
+            np.testing.assert_allclose(sigma, np.linalg.svd(a, compute_uv=False), atol=1e-12)
+            np.testing.assert_allclose(np.linalg.norm(a @ vt.T, axis=0), sigma, atol=1e-10)
+
+
+def test_singular_values_through_qr_match_numpy_with_svds_derivative():
+    """The GPUs' path for :func:`singular_values` past the limit (called directly): numpy's
+    values on tall, wide, rank-two and zero matrices, and under vmap; its derivative
+    matches finite differences and ``jnp.linalg.svd``'s, and is finite at rank two."""
+    rng = np.random.default_rng(RNG_SEED)
+    for a in _tall_and_wide(rng):
+        expected = np.linalg.svd(a, compute_uv=False)
+        np.testing.assert_allclose(_linalg._singular_values_through_qr(jnp.asarray(a)), expected, atol=1e-12 * max(1.0, expected[0]))
+        np.testing.assert_allclose(jax.jit(_linalg.singular_values)(jnp.asarray(a)), expected, atol=1e-12 * max(1.0, expected[0]))
+    batch = jnp.asarray(rng.normal(size=(4, 34, 3)))
+    np.testing.assert_allclose(jax.vmap(_linalg._singular_values_through_qr)(batch), jax.vmap(lambda x: jnp.linalg.svd(x, compute_uv=False))(batch), atol=1e-12)
+    full = jnp.asarray(rng.normal(size=(34, 3)))
+    weights = jnp.asarray([1.0, -2.0, 0.5])
+    _check_gradient(lambda x: jnp.sum(weights * _linalg._singular_values_through_qr(x)), full)
+    _check_gradient(lambda x: jnp.sum(weights * _linalg._singular_values_through_qr(x)), full.T)
+    low = jnp.asarray(rng.normal(size=(34, 2)) @ rng.normal(size=(2, 3)))
+    ours = jax.jacfwd(_linalg._singular_values_through_qr)(low)
+    assert np.all(np.isfinite(ours))
+    np.testing.assert_allclose(ours[:2], jax.jacfwd(lambda x: jnp.linalg.svd(x, compute_uv=False))(low)[:2], atol=1e-9)
+    np.testing.assert_allclose(jax.jacrev(_linalg._singular_values_through_qr)(low), ours, atol=1e-9)

@@ -644,6 +644,10 @@ def test_padded_sizes_are_powers_of_two():
         assert ladder_floor(size) == size
     assert sizes == sorted(sizes) and len(set(sizes)) == 10  # 1, 2, 4, ..., 512
     np.testing.assert_array_equal(_padded_rows(np.array([5, 9, 11])), [5, 9, 11, 5])
+    for bad in (0, -3):  # no lane to pad: a clear error, not 1 or a negative shift count
+        for ladder in (_padded_size, ladder_floor):
+            with pytest.raises(ValueError, match=f"count: expected a lane count >= 1, got {bad}"):
+                ladder(bad)
 
 
 def test_lane_pool_widths_depend_on_no_lane_count(monkeypatch):

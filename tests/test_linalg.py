@@ -353,3 +353,6 @@ def test_singular_values_through_qr_match_numpy_with_svds_derivative():
     assert np.all(np.isfinite(ours))
     np.testing.assert_allclose(ours[:2], jax.jacfwd(lambda x: jnp.linalg.svd(x, compute_uv=False))(low)[:2], atol=1e-9)
     np.testing.assert_allclose(jax.jacrev(_linalg._singular_values_through_qr)(low), ours, atol=1e-9)
+    # jitted, both platforms' branches are traced and differentiated
+    gradient = jax.jit(jax.grad(lambda x: jnp.sum(weights * _linalg.singular_values(x))))(full)
+    np.testing.assert_allclose(gradient, jax.grad(lambda x: jnp.sum(weights * jnp.linalg.svd(x, compute_uv=False)))(full), atol=1e-12)

@@ -49,12 +49,11 @@ def rank_rtol(dtype: jnp.dtype, rows: int, cols: int) -> float:
 BATCHED_SVD_LIMIT = 32
 
 
-def _past_batched_svd_limit(a: Array) -> bool:
-    return max(a.shape) > BATCHED_SVD_LIMIT >= min(a.shape)
-
-
 def _on_gpus_through_qr(a: Array, direct, through_qr):  # noqa: ANN001, ANN202
-    """``through_qr(a)`` on CUDA and ROCm GPUs, ``direct(a)`` on other platforms."""
+    """``through_qr(a)`` on CUDA and ROCm GPUs when one side of ``a`` is past
+    :data:`BATCHED_SVD_LIMIT` and the other within it; ``direct(a)`` otherwise."""
+    if not max(a.shape) > BATCHED_SVD_LIMIT >= min(a.shape):  # a static shape decision
+        return direct(a)
     return jax.lax.platform_dependent(a, default=direct, cuda=through_qr, rocm=through_qr)
 
 
@@ -65,7 +64,7 @@ def _reduced_svd(a: Array) -> tuple[Array, Array, Array]:
     def direct(a: Array) -> tuple[Array, Array, Array]:
         return tuple(jnp.linalg.svd(a, full_matrices=False))  # a tuple, as through QR (one pytree for both branches)
 
-    return _on_gpus_through_qr(a, direct, _reduced_svd_through_qr) if _past_batched_svd_limit(a) else direct(a)
+    return _on_gpus_through_qr(a, direct, _reduced_svd_through_qr)
 
 
 def _reduced_svd_through_qr(a: Array) -> tuple[Array, Array, Array]:
@@ -86,7 +85,7 @@ def singular_values_and_right_vectors(a: Float[Array, "m n"]) -> tuple[Float[Arr
     if m < n:
         raise ValueError(f"a: expected a tall or square matrix (rows >= columns), got shape {a.shape}")
     direct = _values_and_right_vectors
-    return _on_gpus_through_qr(a, direct, _values_and_right_vectors_through_qr) if _past_batched_svd_limit(a) else direct(a)
+    return _on_gpus_through_qr(a, direct, _values_and_right_vectors_through_qr)
 
 
 def _values_and_right_vectors(a: Array) -> tuple[Array, Array]:
@@ -111,7 +110,7 @@ def pinv(a: Float[Array, "m n"]) -> Float[Array, "n m"]:
         return jnp.zeros((n, m), a.dtype)
     rtol = rank_rtol(a.dtype, m, n)
     direct = functools.partial(jnp.linalg.pinv, rtol=rtol)
-    return _on_gpus_through_qr(a, direct, functools.partial(_pinv_through_qr, rtol=rtol)) if _past_batched_svd_limit(a) else direct(a)
+    return _on_gpus_through_qr(a, direct, functools.partial(_pinv_through_qr, rtol=rtol))
 
 
 @functools.partial(jax.custom_jvp, nondiff_argnums=(1,))
@@ -349,7 +348,7 @@ def singular_values(a: Float[Array, "m n"]) -> Float[Array, " k"]:
 
 def _singular_values_svd(a: Array) -> Array:
     direct = functools.partial(jnp.linalg.svd, compute_uv=False)
-    return _on_gpus_through_qr(a, direct, _singular_values_through_qr) if _past_batched_svd_limit(a) else direct(a)
+    return _on_gpus_through_qr(a, direct, _singular_values_through_qr)
 
 
 @jax.custom_jvp

@@ -23,19 +23,31 @@ Usage::
 Shape groups can run in separate processes (``--only-groups 0,3 --out PREFIX`` writes
 ``PREFIX_d{d}_g{index}.npz`` per group) and be summarized together afterwards
 (``--merge --out PREFIX``); the problems are the same, drawn from ``--seed``.
+
+``--host-devices N`` (a CPU: XLA's host device count, set before JAX starts) runs
+every method on all N devices at once: ours with ``search_batch(devices=...)`` (one
+lane pool and host thread per device), the baselines with
+:func:`jaxscore.sharded_map` over a mesh of them (compiled by their first call). On
+the 2-core CPU, ``--host-devices 2`` gives each core a device: XLA runs one device's
+batched linear algebra on one thread. One problem alone runs on the first device.
 """
 
 from __future__ import annotations
 
 import argparse
 import collections
+import functools
 import json
 import os
 import platform
 import sys
 import time
 
-import jax
+import _host_devices  # noqa: E402  (beside this script)
+
+_host_devices.from_argv(sys.argv)  # before JAX starts
+
+import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 
@@ -43,6 +55,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import jaxscore  # noqa: E402
+from jaxscore._batch import default_mesh  # noqa: E402
 from optimize._objective import Weights  # noqa: E402
 from optimize._solve import RESULTS, default_solver, make_solver  # noqa: E402
 from optimize.baselines import hs, ochs  # noqa: E402
@@ -95,27 +108,39 @@ def run_group(problems: list, args: argparse.Namespace, single: int) -> dict:
     solver = solver_from_args(args)
     restarts, rank, schedule = args.restarts, args.infeasible_rank, args.schedule
 
+    devices = jax.local_devices() if (args.host_devices or 1) > 1 else None
+
     def ours_batch(p, key):  # noqa: ANN001, ANN202  (the batch: search_batch, --schedule)
         best = search_batch(p, key, restarts, WEIGHTS, solver, infeasible_rank=rank, chunk_size=count, progress=False,
-                            schedule=schedule)
+                            schedule=schedule, devices=devices)
         return jax.block_until_ready((best.scores, best.status, best.goal_included))
 
-    def hs3(p, k):  # noqa: ANN001, ANN202
-        out = jax.vmap(lambda q, kk: hs(q, kk, starts=3))(p, k)
-        return jax.vmap(jaxscore.scores)(p.system, out.action), out.guards_met
+    def hs3_one(q, kk):  # noqa: ANN001, ANN202
+        out = hs(q, kk, starts=3)
+        return jaxscore.scores(q.system, out.action), out.guards_met
 
-    def ochs_(p):  # noqa: ANN001, ANN202
-        out = jax.vmap(ochs)(p)
-        return jax.vmap(jaxscore.scores)(p.system, out.action), out.guards_met
+    def ochs_one(q):  # noqa: ANN001, ANN202
+        out = ochs(q)
+        return jaxscore.scores(q.system, out.action), out.guards_met
 
     result: dict = {"count": count}
-    for name, fn, args in (("ours", ours_batch, (batch, jax.random.key(args.seed))), ("hs3", hs3, (batch, keys)), ("ochs", ochs_, (batch,))):
+    methods = (("ours", ours_batch, (batch, jax.random.key(args.seed))), ("hs3", hs3_one, (batch, keys)), ("ochs", ochs_one, (batch,)))
+    for name, fn, fn_args in methods:
         if name == "ours":  # not one jitted function: the first call compiles its parts
-            _, compile_s = _timed(fn, *args)
-            out, run_s = _timed(fn, *args)
+            _, compile_s = _timed(fn, *fn_args)
+            out, run_s = _timed(fn, *fn_args)
         else:
-            compiled, compile_s = _compiled(fn, *args)
-            out, run_s = _timed(compiled, *args)
+            compiled, compile_s = _compiled(jax.vmap(fn), *fn_args)
+            out, run_s = _timed(compiled, *fn_args)
+        extra = {}
+        if name != "ours" and devices:
+            # The scores stay the one-device program's (rounding can differ between
+            # programs); the time is that of every device at once, as ours.
+            sharded = functools.partial(jaxscore.sharded_map, fn, mesh=default_mesh())
+            _, sharded_compile_s = _timed(sharded, *fn_args)
+            _, sharded_run_s = _timed(sharded, *fn_args)
+            extra = {"run_s_one_device": run_s, "compile_s_one_device": compile_s}
+            run_s, compile_s = sharded_run_s, sharded_compile_s
         summary = _summary(out[0])
         if name == "ours":
             summary["ok"] = np.isin(np.asarray(out[1]), [RESULTS.successful, RESULTS.max_steps_reached]) & np.asarray(out[2])
@@ -123,6 +148,7 @@ def run_group(problems: list, args: argparse.Namespace, single: int) -> dict:
             summary["guards_met"] = np.asarray(out[1])
         summary["run_s"] = run_s
         summary["compile_s"] = compile_s
+        summary.update(extra)
         print(f"  {name}: compile {compile_s:.1f} s, run {run_s:.3f} s", file=sys.stderr, flush=True)
         result[name] = summary
     if not single:
@@ -187,6 +213,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--only-groups", default=None, help="comma-separated group indices: run these, save each")
     parser.add_argument("--merge", action="store_true", help="summarize the saved groups of --out")
     parser.add_argument("--out", default=None, help="write OUT.json and OUT.txt")
+    parser.add_argument("--host-devices", type=int, default=None, help="XLA host devices, every method on all of them (read before JAX starts)")
     args = parser.parse_args(argv)
     if (args.only_groups is not None or args.merge) and not args.out:
         parser.error("--only-groups and --merge need --out")
@@ -195,7 +222,7 @@ def main(argv: list[str] | None = None) -> int:
     report: dict = {
         "machine": f"{platform.node()} {platform.machine()} {platform.processor() or ''} cpus={os.cpu_count()} load1={os.getloadavg()[0]:.1f}",
         "jax": jax.__version__,
-        "device": str(jax.devices()[0]),
+        "device": str(jax.devices()[0]) + (f" (and {len(jax.devices()) - 1} more)" if len(jax.devices()) > 1 else ""),
         "args": vars(args),
         "force_limit": FORCE_LIMIT,
         "min_normal_force": MIN_NORMAL_FORCE,
@@ -236,6 +263,7 @@ def main(argv: list[str] | None = None) -> int:
                 f"  {method:5s} crash {s['median_crash']:.4f}  min slide {s['median_min_slide']:.4f}  "
                 f"min engage {s['median_min_engage']:.3f}  min stick {s['median_min_stick']:.3f}  "
                 f"all>0 {100 * s['all_positive_share']:.1f}%  {s['amortized_ms_per_problem']:.2f} ms/problem (batch)"
+                + (f", {s['amortized_ms_per_problem_one_device']:.2f} on one device" if "amortized_ms_per_problem_one_device" in s else "")
             )
         o = stats["ours"]
         lines.append(f"  ours single problem (after compile), {o['single_problems_timed']} problems: median "
@@ -260,11 +288,13 @@ def summarize(results: list) -> tuple[dict, dict]:
             detail[-1]["ours_single_ms"] = [1e3 * float(t) for t in np.atleast_1d(result["ours"]["single_s"])]
         for method in ("ours", "hs3", "ochs"):
             for key, value in result[method].items():
-                if key in ("run_s", "compile_s", "single_s"):
+                if key in ("run_s", "compile_s", "single_s", "run_s_one_device", "compile_s_one_device"):
                     continue
                 merged[(method, key)].append(np.asarray(value))
             run_s[method] += result[method]["run_s"]
             compile_s[method] += result[method]["compile_s"]
+            if "run_s_one_device" in result[method]:
+                run_s[method + "_one_device"] += result[method]["run_s_one_device"]
         if "single_s" in result["ours"]:
             singles.append(np.atleast_1d(result["ours"]["single_s"]))
     data = {k: np.concatenate(v) for k, v in merged.items()}
@@ -280,6 +310,8 @@ def summarize(results: list) -> tuple[dict, dict]:
             "amortized_ms_per_problem": 1e3 * run_s[method] / count,
             "compile_s_total": compile_s[method],
         }
+        if method + "_one_device" in run_s:  # --host-devices: the baselines' one-device program too
+            stats[method]["amortized_ms_per_problem_one_device"] = 1e3 * run_s[method + "_one_device"] / count
     singles = 1e3 * np.concatenate(singles) if singles else np.full(1, np.nan)
     stats["ours"]["single_problem_ms_median"] = float(np.median(singles))
     stats["ours"]["single_problem_ms_p90"] = float(np.percentile(singles, 90))

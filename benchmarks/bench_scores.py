@@ -50,24 +50,12 @@ from typing import Any
 
 import numpy as np
 
+import _host_devices  # beside this script
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _host_devices_from_argv(argv: list[str]) -> int | None:
-    """``--host-devices N`` must act before jax is imported, so it is read here."""
-    for i, arg in enumerate(argv):
-        if arg == "--host-devices" and i + 1 < len(argv):
-            return int(argv[i + 1])
-        if arg.startswith("--host-devices="):
-            return int(arg.split("=", 1)[1])
-    return None
-
-
-_HOST_DEVICES = _host_devices_from_argv(sys.argv)
-if _HOST_DEVICES is not None:
-    os.environ["XLA_FLAGS"] = (
-        os.environ.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={_HOST_DEVICES}"
-    ).strip()
+_HOST_DEVICES = _host_devices.from_argv(sys.argv)
 
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests"))  # the numpy reference and random systems live there

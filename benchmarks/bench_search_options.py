@@ -26,7 +26,13 @@ weights and solver), so the ratio holds on a machine whose speed drifts.
   code) against the code of ``--before`` (default ``8be96ba``, the twenty-third
   session's: the pool starting at the count of lanes that need steps and halving,
   the other sizes 25 % apart), read from git and swapped in by
-  :func:`_widths_variant`. Also compares the best S_crash of every problem.
+  :func:`_widths_variant`. Also compares the best S_crash of every problem;
+* ``devices``: the batch split over every local device, one lane pool and host thread
+  each (``devices=jax.local_devices()``), against one pool on the default device.
+  Needs ``--host-devices N`` on a CPU (XLA's host device count, set before JAX
+  starts); both variants run in that process. The alone times are the same call
+  twice (one problem is one program). Also compares the best S_crash and the status
+  of every problem.
 
 For each listed shape group: the batch time (median of ``--repeats``), the alone
 time of its first ``--single`` problems (median of 3 calls each, then the median
@@ -47,6 +53,8 @@ Usage::
         --guards benchmarks/results/optimize_cpu_d2 --out benchmarks/results/margin_cpu_d2
     .venv/bin/python benchmarks/bench_search_options.py --compare widths --dims 2 --groups all \
         --guards benchmarks/results/optimize_cpu_d2 --out benchmarks/results/widths_cpu_d2
+    .venv/bin/python benchmarks/bench_search_options.py --compare devices --host-devices 2 --dims 2 --groups all \
+        --guards benchmarks/results/optimize_cpu_d2 --out benchmarks/results/devices_cpu_d2
 """
 
 from __future__ import annotations
@@ -61,7 +69,11 @@ import time
 import types
 from pathlib import Path
 
-import jax
+import _host_devices  # beside this script
+
+_host_devices.from_argv(sys.argv)  # before JAX starts
+
+import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 
@@ -172,6 +184,8 @@ def _variant(args: argparse.Namespace, on: bool):  # noqa: ANN202
 
 def settings(args: argparse.Namespace) -> dict[bool, dict]:
     """The option's keyword arguments, on (``True``) and off."""
+    if args.compare == "devices":
+        return {True: dict(devices=jax.local_devices()), False: {}}
     if args.compare in ("margin", "widths"):
         return {True: {}, False: {}}
     if args.compare == "rescore":
@@ -189,7 +203,7 @@ def run_group(problems: list, args: argparse.Namespace, guards: np.ndarray | Non
     keys = jax.random.split(jax.random.key(args.seed), count)
     first = jax.tree.map(lambda x: x[0], batch)
     result: dict = {"count": count}
-    batches, alone, crash = {}, {}, {}
+    batches, alone, crash, status = {}, {}, {}, {}
     for on, options in settings(args).items():
         def run_batch(options=options, on=on):  # noqa: ANN001, ANN202
             with _variant(args, on):
@@ -200,25 +214,29 @@ def run_group(problems: list, args: argparse.Namespace, guards: np.ndarray | Non
         batches[on] = run_batch
 
         def one(p, k, options=options):  # noqa: ANN001, ANN202
+            options = {name: value for name, value in options.items() if name != "devices"}  # search_batch's only
             best = search(p, k, restarts, WEIGHTS, solver, **options)
             return best.scores, best.status
 
-        with _variant(args, on):  # traced (and compiled) here
-            alone[on] = jax.jit(one).lower(first, keys[0]).compile()
+        if args.single:
+            with _variant(args, on):  # traced (and compiled) here
+                alone[on] = jax.jit(one).lower(first, keys[0]).compile()
         best = jax.block_until_ready(batches[on]())  # compiles the batch's parts
         positive = np.asarray(_summary(best.scores)["positive"])
         result[f"positive_{on}"] = int(positive.sum())
         crash[on] = np.asarray(best.scores.crash)
+        status[on] = np.asarray(best.status)
         if not on and args.compare == "retry":  # the first round's best: which problems the second round takes
             result["retried"] = int(np.asarray(_batch_needs_retry(batch, best)).sum())
         if guards is not None:
             result[f"guards_positive_{on}"] = int((positive & guards).sum())
     if guards is not None:
         result["guards"] = int(guards.sum())
-    if args.compare in ("margin", "widths"):
+    if args.compare in ("margin", "widths", "devices"):
         gap = crash[True] - crash[False]
         result["crash_moved"] = int(np.sum(np.abs(gap) > 1e-9))
         result["crash_gap_min"], result["crash_gap_max"] = float(gap.min()), float(gap.max())
+        result["status_moved"] = int(np.sum(status[True] != status[False]))
     if args.compare == "skip":
         certified = np.asarray(_batch_forces_infeasible(batch))
         result["certified"] = int(certified.sum())
@@ -239,13 +257,14 @@ def run_group(problems: list, args: argparse.Namespace, guards: np.ndarray | Non
             alone_s[on].append(float(np.median([_seconds(call) for _ in range(3)])))
     for on in (True, False):
         result[f"batch_ms_per_problem_{on}"] = 1e3 * float(np.median(batch_s[on])) / count
-        result[f"alone_ms_median_{on}"] = 1e3 * float(np.median(alone_s[on]))
+        result[f"alone_ms_median_{on}"] = 1e3 * float(np.median(alone_s[on])) if alone_s[on] else float("nan")
     return result
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--compare", choices=("rescore", "ascent", "retry", "skip", "margin", "widths"), default="rescore")
+    parser.add_argument("--compare", choices=("rescore", "ascent", "retry", "skip", "margin", "widths", "devices"), default="rescore")
+    parser.add_argument("--host-devices", type=int, default=None, help="XLA host devices (read before JAX starts)")
     parser.add_argument("--before", default="8be96ba", help="--compare widths: the commit whose optimize/_lanes.py is off")
     parser.add_argument("--ascent-steps", type=int, default=100, help="--compare ascent: the steps when on")
     parser.add_argument("--guards", default=None, help="bench_optimize.py --out prefix: count problems where a baseline met its guards")
@@ -271,6 +290,8 @@ def main(argv: list[str] | None = None) -> int:
         option = {True: "S_crash of the velocity margin from crash_from_angles", False: "from jaxscore.crash_score"}
     if args.compare == "widths":
         option = {True: "power-of-two lane counts", False: f"optimize/_lanes.py of {args.before}, sizes 25 % apart"}
+    if args.compare == "devices":
+        option = {True: f"devices={jax.local_devices()}", False: f"one lane pool on {jax.devices()[0]}"}
     lines = [f"d={args.dims}, {args.restarts} restarts; on: {option[True]}, off: {option[False]}, interleaved in one process;"
              f" load1 {os.getloadavg()[0]:.2f} at start",
              "n_a n_av problems | all positive on / off | where a baseline meets its guards: positive on / off of count"
@@ -288,8 +309,8 @@ def main(argv: list[str] | None = None) -> int:
         lines.append(f"{n_a:3d} {n_av:4d} {row['count']:8d} | {row['positive_True']} / {row['positive_False']} | {guarded}"
                      f" | {on:.2f} / {off:.2f} ({on / off:.2f}x) | {a_on:.1f} / {a_off:.1f} ({a_on / a_off:.2f}x)"
                      + (f" | retried {row['retried']}" if "retried" in row else "")
-                     + (f" | S_crash on - off: moved on {row['crash_moved']}, {row['crash_gap_min']:.1e} to {row['crash_gap_max']:.1e}"
-                        if "crash_moved" in row else "")
+                     + (f" | S_crash on - off: moved on {row['crash_moved']}, {row['crash_gap_min']:.1e} to {row['crash_gap_max']:.1e},"
+                        f" status moved on {row['status_moved']}" if "crash_moved" in row else "")
                      + (f" | certified {row['certified']}, S_crash on - off there: min {row['certified_crash_gap_min']:.2e},"
                         f" median {row['certified_crash_gap_median']:.2e}, {row['certified_crash_below_1e-3']} below -1e-3"
                         if "certified" in row else ""))
@@ -301,13 +322,13 @@ def main(argv: list[str] | None = None) -> int:
         jax.clear_caches()
     if len(rows) > 1:
         total = {k: sum(r[k] for r in rows) for k in rows[0]
-                 if k.startswith(("positive", "guards", "count", "retried")) or k in ("certified", "certified_crash_below_1e-3", "crash_moved")}
+                 if k.startswith(("positive", "guards", "count", "retried")) or k in ("certified", "certified_crash_below_1e-3", "crash_moved", "status_moved")}
         weighted = {on: sum(r[f"batch_ms_per_problem_{on}"] * r["count"] for r in rows) / total["count"] for on in (True, False)}
         guarded = (f"{total['guards_positive_True']} / {total['guards_positive_False']} of {total['guards']}" if guards is not None else "-")
         lines.append(f"all  {total['count']:13d} | {total['positive_True']} / {total['positive_False']} | {guarded}"
                      f" | {weighted[True]:.2f} / {weighted[False]:.2f} ({weighted[True] / weighted[False]:.2f}x) | -"
                      + (f" | retried {total['retried']}" if "retried" in total else "")
-                     + (f" | S_crash moved on {total['crash_moved']}" if "crash_moved" in total else "")
+                     + (f" | S_crash moved on {total['crash_moved']}, status on {total['status_moved']}" if "crash_moved" in total else "")
                      + (f" | certified {total['certified']}, {total['certified_crash_below_1e-3']} with S_crash lower by"
                         " more than 1e-3" if "certified" in total else ""))
         print(lines[-1], flush=True)

@@ -48,8 +48,10 @@ first round did not reach every score positive (docs/optimize.md, "Retry").
 
 from __future__ import annotations
 
+import concurrent.futures
 import functools
 import sys
+from collections.abc import Sequence
 from typing import Any
 
 import jax
@@ -826,6 +828,7 @@ def search_batch(
     retry_restarts: int = RETRY_RESTARTS,
     retry_ascent_steps: int = RETRY_ASCENT_STEPS,
     skip_forces_infeasible: bool = True,
+    devices: Sequence[jax.Device] | None = None,
 ) -> Solution:
     """:func:`search` over a batch of problems (leaves stacked on axis 0).
 
@@ -862,8 +865,20 @@ def search_batch(
     ``progress`` shows a tqdm bar on stderr (default: when more than ``chunk_size``
     problems).
 
+    ``devices`` (``"lanes"`` schedule, no ``mesh``): split the problems over these
+    devices, one lane pool and one host thread each, run at the same time
+    (:func:`_search_on_devices`). On a CPU, XLA runs a device's batched linear algebra
+    on one thread, so ``XLA_FLAGS=--xla_force_host_platform_device_count=2`` (set
+    before JAX starts) and ``devices=jax.local_devices()`` put both cores of a 2-core
+    machine to work. Each problem keeps its key, so its starts are the same; a pool of
+    another width rounds differently, so a few results can move by rounding (Batches
+    in docs/optimize.md). Every device compiles its own programs. ``chunk_size`` is
+    per device; ``progress`` shows the first device's bar. Default: one pool, on
+    JAX's default device.
+
     Returns:
-      The per-problem best :class:`Solution`, leaves stacked on axis 0.
+      The per-problem best :class:`Solution`, leaves stacked on axis 0 (on the first
+      of ``devices``, when given).
     """
     if schedule not in SCHEDULES:
         raise ValueError(f"schedule: expected one of {SCHEDULES}, got {schedule!r}")
@@ -875,9 +890,86 @@ def search_batch(
     if count == 0:
         raise ValueError("problems: expected a batch of at least one problem (leading axis 0), got 0")
     keys = jax.random.split(key, count)
-    size = max(1, min(chunk_size, count))
     if progress is None:
-        progress = count > size
+        progress = count > max(1, min(chunk_size, count))
+    options = dict(
+        restarts=restarts, weights=weights, solver=solver, from_ochs=from_ochs, infeasible_rank=infeasible_rank,
+        chunk_size=chunk_size, mesh=mesh, schedule=schedule, rescore=rescore, ascent_steps=ascent_steps,
+        retry_restarts=retry_restarts, retry_ascent_steps=retry_ascent_steps, skip_forces_infeasible=skip_forces_infeasible,
+    )
+    if devices is None:
+        return _search_batch_keys(problems, keys, progress=progress, **options)
+    devices = _checked_devices(devices, schedule, mesh)
+    return _search_on_devices(problems, keys, devices, progress, options)
+
+
+def _checked_devices(devices: Any, schedule: str, mesh: Any) -> list:
+    """``devices`` as a list of distinct ``jax.Device``; one-line ``ValueError`` otherwise."""
+    if mesh is not None or schedule != "lanes":
+        raise ValueError("devices: only with schedule='lanes' and no mesh (mesh= shards the chunks schedule)")
+    try:
+        devices = list(devices)
+    except TypeError:
+        raise ValueError(f"devices: expected a sequence of jax devices, got {type(devices).__name__}") from None
+    if not devices or not all(isinstance(device, jax.Device) for device in devices):
+        raise ValueError(f"devices: expected a non-empty sequence of jax devices (jax.local_devices()), got {devices!r}")
+    if len(set(devices)) != len(devices):
+        raise ValueError(f"devices: expected distinct devices, got {devices!r}")
+    return devices
+
+
+def _device_shares(problems: ActionProblem, parts: int) -> list[np.ndarray]:
+    """The batch's problem indices split into ``parts`` sorted shares, dealt in turn:
+    the uncertified problems first (their lanes take the steps), then the certified
+    ones, so every share gets as many of each as it can."""
+    certified = np.asarray(_batch_forces_infeasible(problems))
+    order = np.concatenate([np.flatnonzero(~certified), np.flatnonzero(certified)])
+    return [np.sort(order[part::parts]) for part in range(parts)]
+
+
+def _search_on_devices(problems: ActionProblem, keys: Array, devices: list, progress: bool, options: dict) -> Solution:
+    """:func:`search_batch`'s ``devices``: each device's share of the problems (and
+    their keys) searched by :func:`_search_batch_keys` in its own host thread, under
+    ``jax.default_device`` (thread-local), the results put back in the batch's order on
+    the first device. The threads overlap because a thread waiting for its device
+    releases the GIL; an exception in any of them is raised here."""
+    shares = [share for share in _device_shares(problems, len(devices)) if share.size]
+    devices = devices[: len(shares)]
+
+    def one(part: int) -> Solution:
+        device, share = devices[part], jnp.asarray(shares[part])
+        with jax.default_device(device):
+            subset = jax.device_put((_gather(problems, share), keys[share]), device)
+            return _search_batch_keys(*subset, progress=progress and part == 0, **options)
+
+    with concurrent.futures.ThreadPoolExecutor(max_workers=len(shares)) as pool:
+        results = list(pool.map(one, range(len(shares))))
+    order = np.argsort(np.concatenate(shares))  # where each problem of the batch lies in the concatenation
+    merged = jax.device_put(results, devices[0])
+    return _gather(jax.tree.map(lambda *xs: jnp.concatenate(xs, axis=0), *merged), jnp.asarray(order))
+
+
+def _search_batch_keys(
+    problems: ActionProblem,
+    keys: Array,
+    restarts: int,
+    weights: Weights,
+    solver: Solver,
+    from_ochs: bool,
+    infeasible_rank: str,
+    chunk_size: int,
+    progress: bool,
+    mesh: Any,
+    schedule: str,
+    rescore: bool,
+    ascent_steps: int,
+    retry_restarts: int,
+    retry_ascent_steps: int,
+    skip_forces_infeasible: bool,
+) -> Solution:
+    """The body of :func:`search_batch` (arguments checked), each problem's key given."""
+    count = int(jax.tree.leaves(problems)[0].shape[0])
+    size = max(1, min(chunk_size, count))
     if schedule == "lanes" and mesh is None:
         starts = _batch_starts(problems, keys, restarts, from_ochs)
         if ascent_steps > 0:

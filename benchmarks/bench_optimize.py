@@ -249,6 +249,11 @@ def main(argv: list[str] | None = None) -> int:
             if args.only_groups is not None:
                 _save_group(path, key, result)
             results.append((key, result))
+            # No later group has these shapes. Every executable holds memory maps, and
+            # at Linux's vm.max_map_count XLA:CPU fails ("Cannot allocate memory"):
+            # with --host-devices 2 (each device compiles its own) at the fourth
+            # planar group.
+            jax.clear_caches()
         if args.only_groups is not None:
             continue
         stats, data = summarize(results)

@@ -7,12 +7,6 @@ on this process's one device.
 
 from __future__ import annotations
 
-import json
-import os
-import subprocess
-import sys
-from pathlib import Path
-
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -24,7 +18,8 @@ from optimize._solve import RESULTS
 from optimize.goal import make_problem
 from optimize.search import _device_shares, search_batch
 
-HERE = Path(__file__).resolve().parent
+from host_devices import run_check  # beside this file
+
 WEIGHTS = Weights(crash=1.0)
 
 
@@ -89,14 +84,7 @@ def test_bad_devices_give_one_line_errors(kwargs, message):
 
 @pytest.fixture(scope="module")
 def two_devices() -> dict:
-    env = dict(os.environ)
-    env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2").strip()
-    env["JAX_PLATFORMS"] = "cpu"
-    done = subprocess.run(
-        [sys.executable, str(HERE / "devices_check.py")], env=env, capture_output=True, text=True, timeout=900, cwd=HERE.parent
-    )
-    assert done.returncode == 0, done.stderr[-4000:]
-    return json.loads(done.stdout.strip().splitlines()[-1])
+    return run_check("devices_check.py", devices=2, timeout=900)
 
 
 def test_each_share_runs_on_its_own_device(two_devices):

@@ -7,28 +7,14 @@ device); tests/sharding_check.py does the work and prints JSON.
 
 from __future__ import annotations
 
-import json
-import os
-import subprocess
-import sys
-from pathlib import Path
-
 import pytest
 
-HERE = Path(__file__).resolve().parent
+from host_devices import run_check  # beside this file
 
 
 @pytest.fixture(scope="module")
 def report() -> dict:
-    env = dict(os.environ)
-    env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=4").strip()
-    env["JAX_PLATFORMS"] = "cpu"
-    done = subprocess.run(
-        [sys.executable, str(HERE / "sharding_check.py")],
-        env=env, capture_output=True, text=True, timeout=300, cwd=HERE.parent,
-    )
-    assert done.returncode == 0, done.stderr[-4000:]
-    return json.loads(done.stdout.strip().splitlines()[-1])
+    return run_check("sharding_check.py", devices=4, timeout=300)
 
 
 def test_four_host_devices(report):

@@ -935,11 +935,12 @@ def _search_on_devices(problems: ActionProblem, keys: Array, devices: list, prog
     releases the GIL; an exception in any of them is raised here."""
     shares = [share for share in _device_shares(problems, len(devices)) if share.size]
     devices = devices[: len(shares)]
+    # Gathered where the batch lies, so only each share travels to its device.
+    subsets = [(_gather(problems, index), keys[index]) for index in map(jnp.asarray, shares)]
 
     def one(part: int) -> Solution:
-        device, share = devices[part], jnp.asarray(shares[part])
-        with jax.default_device(device):
-            subset = jax.device_put((_gather(problems, share), keys[share]), device)
+        with jax.default_device(devices[part]):
+            subset = jax.device_put(subsets[part], devices[part])
             return _search_batch_keys(*subset, progress=progress and part == 0, **options)
 
     with concurrent.futures.ThreadPoolExecutor(max_workers=len(shares)) as pool:

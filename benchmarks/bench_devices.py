@@ -27,14 +27,13 @@ import tempfile
 import time
 from pathlib import Path
 
+import _host_devices  # beside this script
+
 HERE = Path(__file__).resolve().parent
 
 
 def child(args: argparse.Namespace) -> int:
     """One process: time search_batch on the group, print JSON (times, per-problem results)."""
-    import _host_devices
-
-    _host_devices.from_argv(["--host-devices", str(args.host_devices)])
     import jax
 
     jax.config.update("jax_enable_x64", True)
@@ -67,9 +66,11 @@ def child(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    _host_devices.from_argv(sys.argv if argv is None else argv)  # a child's device count, before JAX starts
+    from bench_search_parts import add_group_arguments  # beside this script (imports JAX)
+
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--dims", type=int, default=2)
-    parser.add_argument("--group", default="9,1", help="n_a,n_av of the shape group")
+    add_group_arguments(parser)  # --dims, --group
     parser.add_argument("--count", type=int, default=1000, help="problems drawn (as bench_optimize.py)")
     parser.add_argument("--restarts", type=int, default=4)
     parser.add_argument("--devices", type=int, default=2, help="host devices of the split setting")
@@ -104,6 +105,7 @@ def main(argv: list[str] | None = None) -> int:
                 print(done.stderr[-3000:], file=sys.stderr)
                 return 1
             result = json.loads(done.stdout.strip().splitlines()[-1])
+            assert result["devices"] == count, (result["devices"], count)  # the flag reached the child's JAX
             runs[count].append(result)
             per_problem = 1e3 * float(np.median(result["times_s"])) / result["count"]
             lines.append(f"{round_index:5d} {settings[count]:32s} {result['first_s']:12.1f}   {per_problem:.2f}")

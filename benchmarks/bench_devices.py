@@ -13,7 +13,7 @@ S_crash, status).
 
 Usage::
 
-    .venv/bin/python benchmarks/bench_devices.py --dims 2 --group 9,1 --rounds 3 --out benchmarks/results/devices_processes_cpu_d2
+    .venv/bin/python benchmarks/bench_devices.py --dims 2 --group 9,1 --rounds 4 --repeats 3 --out benchmarks/results/devices_processes_cpu_d2_g91
 """
 
 from __future__ import annotations

@@ -33,6 +33,13 @@ weights and solver), so the ratio holds on a machine whose speed drifts.
   starts); both variants run in that process. The alone times are the same call
   twice (one problem is one program). Also compares the best S_crash and the status
   of every problem.
+* ``finalists``: the two-stage scoring of the candidates, every candidate ranked by
+  its quick scores and the ``FINALISTS`` best scored exactly (the default) against
+  ``finalists=0``, every candidate also scored exactly (the ranking of the code
+  before the twenty-seventh session, which scored each candidate exactly only; off
+  pays the quick scores on top, about a fifth of an exact scoring, so on / off
+  overstates the saving a little). Also compares the best S_crash and the status of
+  every problem.
 
 For each listed shape group: the batch time (median of ``--repeats``), the alone
 time of its first ``--single`` problems (median of 3 calls each, then the median
@@ -55,6 +62,8 @@ Usage::
         --guards benchmarks/results/optimize_cpu_d2 --out benchmarks/results/widths_cpu_d2
     .venv/bin/python benchmarks/bench_search_options.py --compare devices --host-devices 2 --dims 2 --groups all \
         --guards benchmarks/results/optimize_cpu_d2 --out benchmarks/results/devices_cpu_d2
+    .venv/bin/python benchmarks/bench_search_options.py --compare finalists --dims 2 --groups all \
+        --guards benchmarks/results/optimize_cpu_d2 --out benchmarks/results/finalists_cpu_d2
 """
 
 from __future__ import annotations
@@ -82,7 +91,7 @@ import numpy as np  # noqa: E402
 from bench_optimize import FORCE_LIMIT, MIN_NORMAL_FORCE, WEIGHTS, _draw_groups, _summary  # noqa: E402
 from optimize._solve import default_solver  # noqa: E402
 from optimize.random_problems import batch_problems  # noqa: E402
-from optimize.search import RETRY_RESTARTS, _batch_forces_infeasible, _batch_needs_retry, search, search_batch  # noqa: E402
+from optimize.search import FINALISTS, RETRY_RESTARTS, _batch_forces_infeasible, _batch_needs_retry, search, search_batch  # noqa: E402
 from _results import write_results  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
@@ -192,6 +201,8 @@ def settings(args: argparse.Namespace) -> dict[bool, dict]:
         return {True: dict(rescore=True), False: dict(rescore=False)}
     if args.compare == "retry":
         return {True: dict(retry_restarts=RETRY_RESTARTS), False: dict(retry_restarts=0)}
+    if args.compare == "finalists":
+        return {True: dict(finalists=FINALISTS), False: dict(finalists=0)}
     if args.compare == "skip":
         return {True: dict(skip_forces_infeasible=True), False: dict(skip_forces_infeasible=False)}
     return {True: dict(ascent_steps=args.ascent_steps), False: dict(ascent_steps=0)}
@@ -232,7 +243,7 @@ def run_group(problems: list, args: argparse.Namespace, guards: np.ndarray | Non
             result[f"guards_positive_{on}"] = int((positive & guards).sum())
     if guards is not None:
         result["guards"] = int(guards.sum())
-    if args.compare in ("margin", "widths", "devices"):
+    if args.compare in ("margin", "widths", "devices", "finalists"):
         gap = crash[True] - crash[False]
         result["crash_moved"] = int(np.sum(np.abs(gap) > 1e-9))
         result["crash_gap_min"], result["crash_gap_max"] = float(gap.min()), float(gap.max())
@@ -263,7 +274,7 @@ def run_group(problems: list, args: argparse.Namespace, guards: np.ndarray | Non
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--compare", choices=("rescore", "ascent", "retry", "skip", "margin", "widths", "devices"), default="rescore")
+    parser.add_argument("--compare", choices=("rescore", "ascent", "retry", "skip", "margin", "widths", "devices", "finalists"), default="rescore")
     parser.add_argument("--host-devices", type=int, default=None, help="XLA host devices (read before JAX starts)")
     parser.add_argument("--before", default="8be96ba", help="--compare widths: the commit whose optimize/_lanes.py is off")
     parser.add_argument("--ascent-steps", type=int, default=100, help="--compare ascent: the steps when on")

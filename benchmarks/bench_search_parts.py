@@ -101,7 +101,12 @@ def main(argv: list[str] | None = None) -> int:
         starts, starts_s = _timed(search_module._batch_starts, batch, keys, restarts, True)
         lanes, lane_problem = as_lanes(starts, count, restarts)
         states, lanes_s = _timed(lambda: solve_lanes(batch, lane_problem, lanes, weights, solver, width=count * restarts))
-        best, best_s = _timed(search_module._best_of_lanes, batch, starts, states, weights, True, "weighted")
+        def best_of(states):  # noqa: ANN001, ANN202  (lane scoring, the re-scored candidates, the best per problem)
+            solutions = search_module._lane_solutions(batch, lane_problem, states, weights)
+            rescored = search_module._rescored_lanes(batch, restarts, solutions, weights)
+            return search_module._best_of_lanes(batch, starts, solutions, rescored, weights, True, "weighted")
+
+        best, best_s = _timed(best_of, states)
         total = starts_s + lanes_s + best_s
         print(f"  {run}: starts {starts_s:.3f} s, lanes {lanes_s:.3f} s, best-of {best_s:.3f} s: "
               f"{1e3 * total / count:.1f} ms per problem", flush=True)

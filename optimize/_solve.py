@@ -41,9 +41,11 @@ from ._frames import ActionParams, params_to_action
 from ._objective import (
     ScoreTerms,
     Weights,
+    crash_from_angles,
     feasibility_penalty,
     feasible,
     objective_from_terms,
+    score_terms,
     terms_at,
 )
 from .goal import ActionProblem, forces_infeasible, goal_inclusion, rank_tolerance
@@ -471,18 +473,64 @@ def negative_groups(negative: Bool[Array, "... k"], contacts: int) -> NegativeGr
 
 
 def finish(params: ActionParams, problem: ActionProblem, weights: Weights, steps: Array, converged: Array) -> Solution:
-    """Exact scores, goal check, active constraints and status of ``params``."""
-    system = problem.system
+    """Exact scores (:func:`jaxscore.scores`), goal check, active constraints and status of ``params``."""
     action = params_to_action(params, problem)
     terms = terms_at(params, problem, weights)
-    exact = exact_scores(system, action)
+    exact = exact_scores(problem.system, action)
+    goal = goal_inclusion(problem.system, action, problem.goal_matrix, problem.goal_rhs)
+    return _solution(params, action, terms, exact, goal, problem, weights, steps, converged)
+
+
+def quick_finish(params: ActionParams, problem: ActionProblem, weights: Weights, steps: Array, converged: Array) -> Solution:
+    """:func:`finish` from the objective's own scores: for ranking candidates only.
+
+    The engaging, sticking and sliding scores are the objective's
+    (:func:`optimize._objective.score_terms`: the problem's precomputed force solve
+    and ``N^+``), ``S_crash`` is :func:`optimize._objective.crash_from_angles`, and
+    the goal counts as realized (the chart realizes it by construction). They equal
+    the core's up to rounding wherever an equilibrium exists and ``S_crash > 0``, at
+    about a fifth of :func:`finish`'s cost, most of which is the core's least-norm
+    force solve (an SVD of the whole force system) and the goal's rank tests. The
+    search ranks its candidates by these and then calls :func:`finish` on the best
+    few (``finalists``, :func:`optimize.search.best_of`), so every returned action's
+    scores and status are the core's.
+    """
+    action = params_to_action(params, problem)
+    terms = score_terms(action, problem, jnp.asarray(weights.temperature))
+    quick = Scores(
+        crash=crash_from_angles(action.C, problem.natural_projector).astype(terms.engage.dtype),
+        engage=terms.engage,
+        stick=terms.stick,
+        slide=terms.slide,
+        engage_mask=terms.engage_mask,
+        stick_mask=terms.stick_mask,
+        slide_mask=terms.slide_mask,
+    )
+    dtype = terms.engage.dtype
+    goal = (jnp.ones((), bool), jnp.zeros((), jnp.int32), jnp.zeros((), dtype))
+    return _solution(params, action, terms, quick, goal, problem, weights, steps, converged)
+
+
+def _solution(
+    params: ActionParams,
+    action: Action,
+    terms: ScoreTerms,
+    exact: Scores,
+    goal: tuple[Array, Array, Array],
+    problem: ActionProblem,
+    weights: Weights,
+    steps: Array,
+    converged: Array,
+) -> Solution:
+    """The :class:`Solution` of ``params`` from its scores ``exact`` and goal check ``goal``."""
+    system = problem.system
     # The status follows the reported exact scores: the surrogate crash is a lower
     # bound, and the objective's force solve may differ from the core's by rounding
     # (a score of 0 can come out +1e-17 in one and -1e-17 in the other).
     args = jnp.concatenate([exact.crash[None], exact.engage - problem.min_normal_force, exact.stick, exact.slide])
     negative = terms.barrier_mask & (args <= 0)
     all_positive = ~jnp.any(negative)
-    included, rank_gap, residual = goal_inclusion(system, action, problem.goal_matrix, problem.goal_rhs)
+    included, rank_gap, residual = goal
     dtype = args.dtype
     goal_bad = problem.goal_residual > rank_tolerance(dtype)
     status = jnp.where(converged, RESULTS.successful, RESULTS.max_steps_reached)
@@ -525,10 +573,11 @@ def run_stage(solver: Solver, problem: ActionProblem, params: ActionParams, weig
     return jax.lax.while_loop(cond, body, solver.init(params, problem, weights))
 
 
-def solution_of(state: SolveState, problem: ActionProblem, weights: Weights) -> Solution:
-    """The :class:`Solution` of a final loop state: :func:`finish` of its best point."""
+def solution_of(state: SolveState, problem: ActionProblem, weights: Weights, quick: bool = False) -> Solution:
+    """The :class:`Solution` of a final loop state: :func:`finish` of its best point
+    (:func:`quick_finish` with ``quick``, static: a candidate for the search's ranking)."""
     converged = state.done & (state.best_phase == 1)
-    return finish(state.best_params, problem, weights, state.step, converged)
+    return (quick_finish if quick else finish)(state.best_params, problem, weights, state.step, converged)
 
 
 def solve(

@@ -15,6 +15,13 @@ scores positive, goal realized) before infeasible, then the highest objective ``
 ``S_crash`` in place of its surrogate, so restarts are ranked by the scores they
 report).
 
+Candidates are ranked in two stages: every one by its quick scores
+(:func:`optimize._solve.quick_finish`: the objective's own force solve, equal to the
+core's up to rounding wherever an equilibrium exists), then the ``finalists`` best
+(default :data:`FINALISTS`) by the core's exact scores (:func:`optimize._solve.finish`,
+whose least-norm force solve and goal rank tests are most of a candidate's scoring),
+and the best of those is returned: its scores and status are the core's.
+
 When no restart reaches every score positive, the search still returns an action
 (status ``scores_negative``, or ``forces_infeasible`` where the problem is certified:
 :func:`optimize.goal.forces_infeasible`), ranked by ``infeasible_rank``:
@@ -76,8 +83,9 @@ from ._solve import (
     default_solver,
     finish,
     negative_groups,
+    quick_finish,
+    run_stage,
     solution_of,
-    solve,
 )
 from .baselines import ochs_velocity_command, with_qp_forces
 from ._velocity import slide_scores
@@ -317,7 +325,7 @@ def _rescored(problem: ActionProblem, solution: Solution, weights: Weights) -> S
     positive, since its solve did not converge there): it wins only by the ranking.
     """
     params = _with_margin_force(problem, solution.params)
-    return finish(params, problem, weights, solution.steps, solution.converged)
+    return quick_finish(params, problem, weights, solution.steps, solution.converged)
 
 
 def _rescore_one(problem: ActionProblem, solutions: Solution, weights: Weights) -> Solution:
@@ -372,6 +380,13 @@ def _best_by_merit(solutions: Solution, problem: ActionProblem, weights: Weights
     return _take(solutions, jnp.argmax(_merit(solutions, problem, weights, infeasible_rank)))
 
 
+FINALISTS = 2
+"""Default ``finalists`` of :func:`search`, :func:`search_batch` and :func:`best_of`:
+the candidates (of 6 with four restarts) scored exactly, after ranking all of them
+by their quick scores. Two, so that a score at 0 that rounds to the other sign in the
+core (``+-1e-17``) cannot alone cost the best candidate its place."""
+
+
 RETRY_RESTARTS = 16
 """Default ``retry_restarts``: random starts of the second round (:func:`_retried`)."""
 RETRY_ASCENT_STEPS = 100
@@ -422,6 +437,7 @@ def _retried(
     rescore: bool,
     restarts: int,
     ascent_steps: int,
+    finalists: int = FINALISTS,
 ) -> Solution:
     """``best``, or where :func:`_needs_retry` the better of it and a second round's best.
 
@@ -432,21 +448,26 @@ def _retried(
 
     def second_round() -> Solution:
         starts = _retry_starts(problem, key, restarts, ascent_steps)
-        solutions = jax.vmap(lambda p: solve(problem, p, weights, solver))(starts)
-        again = best_of(problem, starts, solutions, weights, False, infeasible_rank, rescore=rescore)
+        solutions = jax.vmap(lambda p: _quick_solve(problem, p, weights, solver))(starts)
+        again = best_of(problem, starts, solutions, weights, False, infeasible_rank, rescore=rescore, finalists=finalists)
         return _better(problem, best, again, weights, infeasible_rank)
 
     return jax.lax.cond(_needs_retry(problem, best), second_round, lambda: best)
 
 
 def _unsolved(problem: ActionProblem, starts: ActionParams, weights: Weights) -> Solution:
-    """The starts themselves as solutions (no step; :func:`finish` of each)."""
+    """The starts themselves as candidates (no step; :func:`quick_finish` of each)."""
     zero, no = jnp.zeros((), jnp.int32), jnp.zeros((), bool)
-    return jax.vmap(lambda p: finish(p, problem, weights, zero, no))(starts)
+    return jax.vmap(lambda p: quick_finish(p, problem, weights, zero, no))(starts)
+
+
+def _quick_solve(problem: ActionProblem, start: ActionParams, weights: Weights, solver: Solver) -> Solution:
+    """:func:`optimize.solve` of ``start`` as a candidate: its final point's :func:`quick_finish`."""
+    return solution_of(run_stage(solver, problem, start, weights), problem, weights, quick=True)
 
 
 def _solutions(problem: ActionProblem, starts: ActionParams, weights: Weights, solver: Solver, skip_forces_infeasible: bool) -> Solution:
-    """The solve of every start; with ``skip_forces_infeasible``, where the problem's
+    """The solve of every start (candidates: :func:`quick_finish`); with ``skip_forces_infeasible``, where the problem's
     forces are certified infeasible, the starts unsolved instead (a ``lax.cond``:
     under ``vmap`` it becomes a select and every problem pays the solves).
 
@@ -456,7 +477,7 @@ def _solutions(problem: ActionProblem, starts: ActionParams, weights: Weights, s
     1000 spatial problems are certified (docs/optimize.md, "Certified infeasible forces")."""
 
     def solved() -> Solution:
-        return jax.vmap(lambda p: solve(problem, p, weights, solver))(starts)
+        return jax.vmap(lambda p: _quick_solve(problem, p, weights, solver))(starts)
 
     if not skip_forces_infeasible:
         return solved()
@@ -476,6 +497,7 @@ def search(
     retry_restarts: int = RETRY_RESTARTS,
     retry_ascent_steps: int = RETRY_ASCENT_STEPS,
     skip_forces_infeasible: bool = True,
+    finalists: int = FINALISTS,
 ) -> Solution:
     """Best of ``restarts`` solves of one problem (jittable, vmappable; ``restarts`` static).
 
@@ -492,6 +514,10 @@ def search(
     certified infeasible (:func:`optimize.goal.forces_infeasible`: no action can have
     every score positive), skip the solves and rank the starts themselves
     (:func:`_solutions`); status ``forces_infeasible`` either way.
+    ``finalists`` (static, default :data:`FINALISTS`; ``0``: all): how many of the
+    candidates, ranked by their quick scores (:func:`optimize._solve.quick_finish`),
+    are scored exactly (:func:`optimize._solve.finish`) to pick the one returned
+    (:func:`best_of`).
 
     Examples:
       >>> import jax, jax.numpy as jnp, jaxscore
@@ -505,12 +531,13 @@ def search(
     if infeasible_rank not in INFEASIBLE_RANKS:
         raise ValueError(f"infeasible_rank: expected one of {INFEASIBLE_RANKS}, got {infeasible_rank!r}")
     _check_counts(restarts, ascent_steps, retry_restarts, retry_ascent_steps)
+    _check_count("finalists", finalists)
     solver = default_solver() if solver is None else solver
     starts = initial_params(problem, key, restarts, from_ochs, ascent_steps)
     solutions = _solutions(problem, starts, weights, solver, skip_forces_infeasible)
-    best = best_of(problem, starts, solutions, weights, from_ochs, infeasible_rank, rescore=rescore)
+    best = best_of(problem, starts, solutions, weights, from_ochs, infeasible_rank, rescore=rescore, finalists=finalists)
     if retry_restarts > 0 and problem.n_av > 0:
-        best = _retried(problem, key, best, weights, solver, infeasible_rank, rescore, retry_restarts, retry_ascent_steps)
+        best = _retried(problem, key, best, weights, solver, infeasible_rank, rescore, retry_restarts, retry_ascent_steps, finalists)
     return best
 
 
@@ -523,21 +550,42 @@ def best_of(
     infeasible_rank: str,
     rescored: Solution | None = None,
     rescore: bool = True,
+    finalists: int = FINALISTS,
 ) -> Solution:
     """The best of the solves of ``starts``, of one re-scored with the margin LP's
     force command (``rescored``, stacked on axis 0; default :func:`_rescore_one`) and,
-    with ``from_ochs``, of the OCHS start itself. ``rescore=False``: no re-scored one."""
+    with ``from_ochs``, of the OCHS start itself. ``rescore=False``: no re-scored one.
+
+    The candidates (``solutions`` and ``rescored`` may be :func:`quick_finish`
+    ones) are ranked by :func:`_merit`; the ``finalists`` best (static; ``0``: all)
+    are scored exactly (:func:`finish`), in candidate order, and the best of those by
+    the same ranking is returned, so its scores and status are always the core's."""
     extra = [_rescore_one(problem, solutions, weights) if rescored is None else rescored] if rescore else []
     if from_ochs and problem.n_av > 0:
         first = jax.tree.map(lambda x: x[0], starts)
         zero = jnp.zeros((), jnp.int32)
-        extra.append(jax.tree.map(lambda x: x[None], finish(first, problem, weights, zero, jnp.zeros((), bool))))
-    solutions = jax.tree.map(lambda *xs: jnp.concatenate(xs, axis=0), solutions, *extra)
-    return _best_by_merit(solutions, problem, weights, infeasible_rank)
+        extra.append(jax.tree.map(lambda x: x[None], quick_finish(first, problem, weights, zero, jnp.zeros((), bool))))
+    candidates = jax.tree.map(lambda *xs: jnp.concatenate(xs, axis=0), solutions, *extra)
+    return _best_finalist(candidates, problem, weights, infeasible_rank, finalists)
+
+
+def _best_finalist(candidates: Solution, problem: ActionProblem, weights: Weights, infeasible_rank: str, finalists: int) -> Solution:
+    """:func:`_best_by_merit` of the ``finalists`` best ``candidates`` (axis 0) by
+    :func:`_merit`, each first scored exactly by :func:`finish`."""
+    count = jax.tree.leaves(candidates.status)[0].shape[0]
+    if 0 < finalists < count:
+        merit = _merit(candidates, problem, weights, infeasible_rank)
+        # top_k breaks ties to the lower index; sorted back to candidate order, the
+        # first of equals still wins below, as with every candidate scored exactly.
+        _, index = jax.lax.top_k(jnp.where(jnp.isnan(merit), -jnp.inf, merit), finalists)
+        candidates = _take(candidates, jnp.sort(index))
+    exact = jax.vmap(lambda c: finish(c.params, problem, weights, c.steps, c.converged))(candidates)
+    return _best_by_merit(exact, problem, weights, infeasible_rank)
 
 
 @functools.partial(
-    jax.jit, static_argnames=("restarts", "solver", "from_ochs", "infeasible_rank", "rescore", "ascent_steps", "skip_forces_infeasible")
+    jax.jit,
+    static_argnames=("restarts", "solver", "from_ochs", "infeasible_rank", "rescore", "ascent_steps", "skip_forces_infeasible", "finalists"),
 )
 def _search_chunk(
     problems: ActionProblem,
@@ -550,13 +598,14 @@ def _search_chunk(
     rescore: bool,
     ascent_steps: int = 0,
     skip_forces_infeasible: bool = True,
+    finalists: int = FINALISTS,
 ) -> Solution:
     def one(problem: ActionProblem, key: Array) -> Solution:
         # No second round here: under vmap every problem would pay it; search_batch
         # retries the few that need it afterwards (_retried_batch).
         return search(
             problem, key, restarts, weights, solver, from_ochs, infeasible_rank, rescore, ascent_steps,
-            retry_restarts=0, skip_forces_infeasible=skip_forces_infeasible,
+            retry_restarts=0, skip_forces_infeasible=skip_forces_infeasible, finalists=finalists,
         )
 
     return jax.vmap(one)(problems, keys)
@@ -572,11 +621,12 @@ def _search_one(
     rescore: bool,
     ascent_steps: int = 0,
     skip_forces_infeasible: bool = True,
+    finalists: int = FINALISTS,
 ) -> Any:
     # One callable per configuration: sharded_map caches its compiled program per callable.
     return lambda problem, key: search(
         problem, key, restarts, weights, solver, from_ochs, infeasible_rank, rescore, ascent_steps,
-        retry_restarts=0, skip_forces_infeasible=skip_forces_infeasible,
+        retry_restarts=0, skip_forces_infeasible=skip_forces_infeasible, finalists=finalists,
     )
 
 
@@ -624,7 +674,7 @@ def _batch_starts(problems: ActionProblem, keys: Array, restarts: int, from_ochs
 
 @jax.jit
 def _lane_solutions(problems: ActionProblem, lane_problem: Array, states: Any, weights: Weights) -> Solution:
-    return jax.vmap(lambda index, state: solution_of(state, _take(problems, index), weights))(lane_problem, states)
+    return jax.vmap(lambda index, state: solution_of(state, _take(problems, index), weights, quick=True))(lane_problem, states)
 
 
 @functools.partial(jax.jit, static_argnames="restarts")
@@ -716,7 +766,7 @@ def _rescored_lanes(problems: ActionProblem, restarts: int, solutions: Solution,
     return _with_restart_axis(candidates)
 
 
-@functools.partial(jax.jit, static_argnames=("from_ochs", "infeasible_rank"))
+@functools.partial(jax.jit, static_argnames=("from_ochs", "infeasible_rank", "finalists"))
 def _best_of_lanes(
     problems: ActionProblem,
     starts: ActionParams,
@@ -725,12 +775,15 @@ def _best_of_lanes(
     weights: Weights,
     from_ochs: bool,
     infeasible_rank: str,
+    finalists: int = FINALISTS,
 ) -> Solution:
     count, restarts = jax.tree.leaves(starts)[0].shape[:2]
     per_problem = jax.tree.map(lambda x: x.reshape((count, restarts) + x.shape[1:]), solutions)
 
     def one(problem: ActionProblem, problem_starts: ActionParams, solves: Solution, again: Solution) -> Solution:
-        return best_of(problem, problem_starts, solves, weights, from_ochs, infeasible_rank, again, rescore=again is not None)
+        return best_of(
+            problem, problem_starts, solves, weights, from_ochs, infeasible_rank, again, rescore=again is not None, finalists=finalists
+        )
 
     return jax.vmap(one)(problems, starts, per_problem, rescored)
 
@@ -746,6 +799,7 @@ def _search_lanes(
     size: int,
     progress: bool,
     skip_forces_infeasible: bool = True,
+    finalists: int = FINALISTS,
 ) -> Solution:
     """Best per problem of ``starts`` (``(count, restarts)``) by the ``"lanes"`` schedule,
     ``size * restarts`` lanes stepped at once. With ``skip_forces_infeasible`` the
@@ -758,7 +812,7 @@ def _search_lanes(
     states = solve_lanes(problems, lane_problem, lanes, weights, solver, width=size * restarts, progress=progress, skip=skip)
     solutions = _lane_solutions(problems, lane_problem, states, weights)
     rescored = _rescored_lanes(problems, restarts, solutions, weights) if rescore else None
-    return _best_of_lanes(problems, starts, solutions, rescored, weights, from_ochs, infeasible_rank)
+    return _best_of_lanes(problems, starts, solutions, rescored, weights, from_ochs, infeasible_rank, finalists)
 
 
 @jax.jit
@@ -792,6 +846,7 @@ def _retried_batch(
     restarts: int,
     ascent_steps: int,
     size: int,
+    finalists: int = FINALISTS,
 ) -> Solution:
     """:func:`_retried` of every problem (``keys`` their search keys), paying the second
     round only for those that need it: chosen on the host, solved as one lane pool
@@ -803,7 +858,9 @@ def _retried_batch(
     subset = _gather(problems, index)
     starts = _batch_retry_starts(subset, keys[index], restarts, ascent_steps)
     # No problem here is certified (its forces work): nothing to skip.
-    again = _search_lanes(subset, starts, weights, solver, False, infeasible_rank, rescore, min(size, int(index.size)), False, False)
+    again = _search_lanes(
+        subset, starts, weights, solver, False, infeasible_rank, rescore, min(size, int(index.size)), False, False, finalists
+    )
     better = _batch_better(subset, _gather(best, index), again, weights, infeasible_rank)
     return _scatter(best, index, better)
 
@@ -829,6 +886,7 @@ def search_batch(
     retry_ascent_steps: int = RETRY_ASCENT_STEPS,
     skip_forces_infeasible: bool = True,
     devices: Sequence[jax.Device] | None = None,
+    finalists: int = FINALISTS,
 ) -> Solution:
     """:func:`search` over a batch of problems (leaves stacked on axis 0).
 
@@ -862,6 +920,9 @@ def search_batch(
     the lanes of a certified problem (chosen on the host), the chunks schedule pays
     their solves under ``vmap`` and discards them.
 
+    ``finalists``: as in :func:`search`; the lanes schedule ranks every lane by its
+    quick scores and scores exactly only each problem's ``finalists`` best candidates.
+
     ``progress`` shows a tqdm bar on stderr (default: when more than ``chunk_size``
     problems).
 
@@ -885,6 +946,7 @@ def search_batch(
     if infeasible_rank not in INFEASIBLE_RANKS:
         raise ValueError(f"infeasible_rank: expected one of {INFEASIBLE_RANKS}, got {infeasible_rank!r}")
     _check_counts(restarts, ascent_steps, retry_restarts, retry_ascent_steps)
+    _check_count("finalists", finalists)
     solver = default_solver() if solver is None else solver
     count = int(jax.tree.leaves(problems)[0].shape[0])
     if count == 0:
@@ -896,6 +958,7 @@ def search_batch(
         restarts=restarts, weights=weights, solver=solver, from_ochs=from_ochs, infeasible_rank=infeasible_rank,
         chunk_size=chunk_size, mesh=mesh, schedule=schedule, rescore=rescore, ascent_steps=ascent_steps,
         retry_restarts=retry_restarts, retry_ascent_steps=retry_ascent_steps, skip_forces_infeasible=skip_forces_infeasible,
+        finalists=finalists,
     )
     if devices is None:
         return _search_batch_keys(problems, keys, progress=progress, **options)
@@ -967,6 +1030,7 @@ def _search_batch_keys(
     retry_restarts: int,
     retry_ascent_steps: int,
     skip_forces_infeasible: bool,
+    finalists: int = FINALISTS,
 ) -> Solution:
     """The body of :func:`search_batch` (arguments checked), each problem's key given."""
     count = int(jax.tree.leaves(problems)[0].shape[0])
@@ -976,15 +1040,17 @@ def _search_batch_keys(
         if ascent_steps > 0:
             starts = _ascended_lanes(problems, starts, from_ochs, ascent_steps)
         best = _search_lanes(
-            problems, starts, weights, solver, from_ochs, infeasible_rank, rescore, size, progress, skip_forces_infeasible
+            problems, starts, weights, solver, from_ochs, infeasible_rank, rescore, size, progress, skip_forces_infeasible, finalists
         )
     else:
         best = _search_chunks(
             problems, keys, weights, restarts, solver, from_ochs, infeasible_rank, rescore, ascent_steps, size, progress,
-            mesh, skip_forces_infeasible,
+            mesh, skip_forces_infeasible, finalists,
         )
     if retry_restarts > 0 and problems.n_av > 0:
-        best = _retried_batch(problems, keys, best, weights, solver, infeasible_rank, rescore, retry_restarts, retry_ascent_steps, size)
+        best = _retried_batch(
+            problems, keys, best, weights, solver, infeasible_rank, rescore, retry_restarts, retry_ascent_steps, size, finalists
+        )
     return best
 
 
@@ -1002,6 +1068,7 @@ def _search_chunks(
     progress: bool,
     mesh: Any,
     skip_forces_infeasible: bool = True,
+    finalists: int = FINALISTS,
 ) -> Solution:
     """The ``"chunks"`` schedule of :func:`search_batch` (first round only)."""
     count = int(jax.tree.leaves(problems)[0].shape[0])
@@ -1017,10 +1084,12 @@ def _search_chunks(
         if mesh is None:
             result = _search_chunk(
                 chunk, keys[index], weights, restarts, solver, from_ochs, infeasible_rank, rescore, ascent_steps,
-                skip_forces_infeasible,
+                skip_forces_infeasible, finalists,
             )
         else:
-            one = _search_one(restarts, weights, solver, from_ochs, infeasible_rank, rescore, ascent_steps, skip_forces_infeasible)
+            one = _search_one(
+                restarts, weights, solver, from_ochs, infeasible_rank, rescore, ascent_steps, skip_forces_infeasible, finalists
+            )
             result = sharded_map(one, chunk, keys[index], mesh=mesh)
         take = min(size, count - start)
         outputs.append(jax.tree.map(lambda x: x[:take], result))

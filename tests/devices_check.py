@@ -24,15 +24,9 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 import jaxscore  # noqa: E402
 from optimize._objective import Weights  # noqa: E402
-from optimize.goal import make_problem  # noqa: E402
+from block_problems import block_problem  # noqa: E402  (beside this script)
 
 search_module = sys.modules["optimize.search"]  # `import optimize.search` gives the function
-
-
-def block_problem(p_x: float, force_limit: float = 50.0, min_normal_force: float = 1.0):  # noqa: ANN201
-    system, _ = jaxscore.builders.planar_block(alpha=0.0, p_x=p_x)
-    goal = jnp.array([[1.0, 0.0, 0.0, 0.0, 0.0]])
-    return make_problem(system, goal, jnp.array([1.0]), force_limit=force_limit, min_normal_force=min_normal_force)
 
 
 def main() -> None:

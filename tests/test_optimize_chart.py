@@ -14,12 +14,7 @@ from optimize._solve import finish
 from optimize.goal import goal_inclusion, make_problem
 from optimize.random_problems import random_problem, to_problem
 
-GOAL_X = jnp.array([[1.0, 0.0, 0.0, 0.0, 0.0]])  # the block's v_x
-
-
-def block_problem(**kwargs):
-    system, _ = jaxscore.builders.planar_block(alpha=0.0, p_x=0.2)
-    return make_problem(system, GOAL_X, jnp.array([1.0]), **kwargs)
+from block_problems import GOAL_X, block_problem  # beside this file
 
 
 def alpha_params(problem, alpha, u):

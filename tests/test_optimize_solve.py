@@ -22,15 +22,11 @@ from optimize.goal import make_problem
 from optimize.random_problems import random_problem, to_problem
 from optimize.search import search_batch
 
-GOAL_X = jnp.array([[1.0, 0.0, 0.0, 0.0, 0.0]])
+from block_problems import GOAL_X, block_problem  # beside this file
+
 WEIGHTS = Weights(crash=1.0)  # slide etc. only through the barrier
 START_ALPHAS = (-0.6, -0.2, 0.3, 0.7)
 RESTARTS = 4
-
-
-def block_problem(p_x=0.2, G=GOAL_X, b_G=(1.0,), force_limit=50.0, min_normal_force=1.0):
-    system, _ = jaxscore.builders.planar_block(alpha=0.0, p_x=p_x)
-    return make_problem(system, G, jnp.asarray(b_G), force_limit=force_limit, min_normal_force=min_normal_force)
 
 
 @functools.partial(jax.jit, static_argnames=())

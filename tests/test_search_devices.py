@@ -12,21 +12,14 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-import jaxscore
 from optimize._objective import Weights
 from optimize._solve import RESULTS
-from optimize.goal import make_problem
 from optimize.search import _device_shares, search_batch
 
-from host_devices import run_check  # beside this file
+from block_problems import block_problem  # beside this file
+from host_devices import run_check
 
 WEIGHTS = Weights(crash=1.0)
-
-
-def block_problem(p_x: float, force_limit: float = 50.0, min_normal_force: float = 1.0):
-    system, _ = jaxscore.builders.planar_block(alpha=0.0, p_x=p_x)
-    goal = jnp.array([[1.0, 0.0, 0.0, 0.0, 0.0]])
-    return make_problem(system, goal, jnp.array([1.0]), force_limit=force_limit, min_normal_force=min_normal_force)
 
 
 def stack(problems):

@@ -475,7 +475,7 @@ def negative_groups(negative: Bool[Array, "... k"], contacts: int) -> NegativeGr
 def finish(params: ActionParams, problem: ActionProblem, weights: Weights, steps: Array, converged: Array) -> Solution:
     """Exact scores (:func:`jaxscore.scores`), goal check, active constraints and status of ``params``."""
     action = params_to_action(params, problem)
-    terms = terms_at(params, problem, weights)
+    terms = score_terms(action, problem, jnp.asarray(weights.temperature))  # terms_at, the chart built once
     exact = exact_scores(problem.system, action)
     goal = goal_inclusion(problem.system, action, problem.goal_matrix, problem.goal_rhs)
     return _solution(params, action, terms, exact, goal, problem, weights, steps, converged)
@@ -497,8 +497,9 @@ def quick_finish(params: ActionParams, problem: ActionProblem, weights: Weights,
     """
     action = params_to_action(params, problem)
     terms = score_terms(action, problem, jnp.asarray(weights.temperature))
+    dtype = terms.engage.dtype
     quick = Scores(
-        crash=crash_from_angles(action.C, problem.natural_projector).astype(terms.engage.dtype),
+        crash=crash_from_angles(action.C, problem.natural_projector).astype(dtype),
         engage=terms.engage,
         stick=terms.stick,
         slide=terms.slide,
@@ -506,7 +507,6 @@ def quick_finish(params: ActionParams, problem: ActionProblem, weights: Weights,
         stick_mask=terms.stick_mask,
         slide_mask=terms.slide_mask,
     )
-    dtype = terms.engage.dtype
     goal = (jnp.ones((), bool), jnp.zeros((), jnp.int32), jnp.zeros((), dtype))
     return _solution(params, action, terms, quick, goal, problem, weights, steps, converged)
 

@@ -467,8 +467,9 @@ def _quick_solve(problem: ActionProblem, start: ActionParams, weights: Weights, 
 
 
 def _solutions(problem: ActionProblem, starts: ActionParams, weights: Weights, solver: Solver, skip_forces_infeasible: bool) -> Solution:
-    """The solve of every start (candidates: :func:`quick_finish`); with ``skip_forces_infeasible``, where the problem's
-    forces are certified infeasible, the starts unsolved instead (a ``lax.cond``:
+    """The solve of every start (candidates: :func:`quick_finish`); with
+    ``skip_forces_infeasible``, where the problem's forces are certified
+    infeasible, the starts unsolved instead (a ``lax.cond``:
     under ``vmap`` it becomes a select and every problem pays the solves).
 
     Why: no solve can make every score positive there, and the ranking of such
@@ -572,8 +573,7 @@ def best_of(
 def _best_finalist(candidates: Solution, problem: ActionProblem, weights: Weights, infeasible_rank: str, finalists: int) -> Solution:
     """:func:`_best_by_merit` of the ``finalists`` best ``candidates`` (axis 0) by
     :func:`_merit`, each first scored exactly by :func:`finish`."""
-    count = jax.tree.leaves(candidates.status)[0].shape[0]
-    if 0 < finalists < count:
+    if 0 < finalists < candidates.status.shape[0]:
         merit = _merit(candidates, problem, weights, infeasible_rank)
         # top_k breaks ties to the lower index; sorted back to candidate order, the
         # first of equals still wins below, as with every candidate scored exactly.

@@ -88,7 +88,7 @@ def _compare(batch, exact, quick) -> int:  # noqa: ANN001
 def _planar_group(count: int):  # noqa: ANN202
     """``count`` planar problems of one shape (the largest group of 300 draws), batched as the benchmark's."""
     group = largest_problem_groups(300, 2, seed=5, keep=1)[0][:count]
-    return group, batch_problems(group, force_limit=100.0, min_normal_force=0.1)
+    return batch_problems(group, force_limit=100.0, min_normal_force=0.1)
 
 
 def test_two_finalists_pick_what_scoring_every_candidate_exactly_picks():
@@ -96,7 +96,7 @@ def test_two_finalists_pick_what_scoring_every_candidate_exactly_picks():
     scored exactly, as before the quick scores): the same status on every problem, the
     same S_crash, and each returned action's scores are the core's own."""
     assert FINALISTS == 2
-    group, batch = _planar_group(24)
+    batch = _planar_group(24)
     options = dict(restarts=4, weights=WEIGHTS, retry_restarts=0, progress=False)
     two = search_batch(batch, jax.random.key(1), **options)
     every = search_batch(batch, jax.random.key(1), finalists=0, **options)

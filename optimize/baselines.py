@@ -42,7 +42,7 @@ from jaxscore import _linalg
 from jaxscore._nominal import force_equalities, natural_constraint
 from jaxscore._types import Action
 
-from .force import _qpax_solve, force_command, force_constraints
+from .force import INFEASIBLE, ForceCommand, _qpax_solve, force_command, force_constraints
 from .goal import ActionProblem, rank_tolerance
 
 HS_ITERATIONS = 50
@@ -90,20 +90,47 @@ def with_qp_forces(
     """``action`` with a baseline's force command (module docstring): with
     ``force_objective="all"`` (OCHS's defaults) OCHS's QP, minimizing ``|[lambda; f_a]|^2``;
     with ``"command"`` (HS) the least-norm ``b_D`` meeting the guards
-    (:func:`optimize.force.force_command`). Only ``action``'s ``C``, ``b_C``, ``D`` matter."""
+    (:func:`optimize.force.force_command`). Only ``action``'s ``C``, ``b_C``, ``D`` matter.
+
+    Where the guards can't be met (``force_command``'s status ``INFEASIBLE``) both
+    give the guards' least-violation command, and OCHS's QP is skipped by a
+    ``lax.cond`` (one problem saves its solve; under ``jax.vmap`` both branches run).
+    Its rows are the same guards, though over every ``b_D`` rather than those in
+    equilibrium, so this is not a proof that it has no solution there; but its
+    solution had been rejected (its fallback, that command, taken) on every such
+    problem of the 1000 planar and 1000 spatial benchmark problems at OCHS's
+    velocity command (twenty-eighth session), so the skip changed no result there."""
     if force_objective not in ("all", "command"):
         raise ValueError(f"force_objective: expected 'all' or 'command', got {force_objective!r}")
-    system = problem.system
     n_af = problem.n_af
     C, D = action.C, action.D
-    limit = problem.force_limit
-    max_force = jnp.where(jnp.isfinite(limit), limit, 1e12)
-    command = force_command(system, action, min_normal_force=problem.min_normal_force, max_force=max_force, friction_facets=friction_facets)
+    max_force = _baseline_budget(problem)
+    command = _guard_command(problem, action, friction_facets)
     b_D = command.b_D
     if force_objective == "all" and n_af > 0:
-        b_D = _all_forces_qp(problem, action, command.b_D, max_force, friction_facets)
+        b_D = jax.lax.cond(
+            command.status == INFEASIBLE,
+            lambda: command.b_D,
+            lambda: _all_forces_qp(problem, action, command.b_D, max_force, friction_facets),
+        )
     action = Action(C=C, b_C=action.b_C, D=D, b_D=b_D)
     return Baseline(action=action, guards_met=command.feasible, cost=jnp.zeros((), C.dtype))
+
+
+def _baseline_budget(problem: ActionProblem) -> Array:
+    limit = problem.force_limit
+    return jnp.where(jnp.isfinite(limit), limit, 1e12)
+
+
+def _guard_command(problem: ActionProblem, action: Action, friction_facets: int) -> ForceCommand:
+    """:func:`optimize.force.force_command` on the baselines' guards and budget."""
+    return force_command(
+        problem.system,
+        action,
+        min_normal_force=problem.min_normal_force,
+        max_force=_baseline_budget(problem),
+        friction_facets=friction_facets,
+    )
 
 
 def _all_forces_qp(problem: ActionProblem, action: Action, fallback: Array, max_force: Array, friction_facets: int) -> Array:

@@ -418,7 +418,9 @@ def force_command(
       ``False``, ``status`` is ``INFEASIBLE`` and ``b_D`` is the command closest to
       meeting the guards (smallest largest distance to a constraint's half-space, in
       ``b_D`` space) within the budget (unless no command in equilibrium is);
-      ``violation`` says by how much, in contact-force units.
+      ``violation`` says by how much, in contact-force units. Phase 2 (the
+      least-norm QP) is then skipped by a ``lax.cond``, which saves its solve for
+      one problem; under ``jax.vmap`` both branches run, as before.
 
     Examples:
       >>> import dataclasses, jaxscore
@@ -486,23 +488,32 @@ def force_command(
         )
         can_meet = phase1_violation <= tol
 
-        # Phase 2: the least-norm command, accepted only if its KKT conditions hold.
-        x, z = _qp(jnp.eye(n_af, dtype=dtype), jnp.zeros(n_af, dtype), unit_rows, scaled_bound)
-        finite = jnp.logical_and(jnp.all(jnp.isfinite(x)), jnp.all(jnp.isfinite(z)))
-        x = jnp.where(finite, x, 0.0)
-        z = jnp.where(finite, z, 0.0)
-        slack = scaled_bound - unit_rows @ x
-        optimal = jnp.all(
-            jnp.stack(
-                [
-                    finite,
-                    jnp.max(jnp.abs(x + unit_rows.T @ z)) <= tol * jnp.maximum(1.0, jnp.max(jnp.abs(x))),
-                    jnp.min(slack) >= -tol,
-                    jnp.min(z) >= -tol,
-                    jnp.max(jnp.abs(z * slack)) <= tol * jnp.maximum(1.0, jnp.max(jnp.abs(z))),
-                ]
+        def least_norm_command() -> tuple[Array, Array]:
+            # Phase 2: the least-norm command, accepted only if its KKT conditions hold.
+            x, z = _qp(jnp.eye(n_af, dtype=dtype), jnp.zeros(n_af, dtype), unit_rows, scaled_bound)
+            finite = jnp.logical_and(jnp.all(jnp.isfinite(x)), jnp.all(jnp.isfinite(z)))
+            x = jnp.where(finite, x, 0.0)
+            z = jnp.where(finite, z, 0.0)
+            slack = scaled_bound - unit_rows @ x
+            optimal = jnp.all(
+                jnp.stack(
+                    [
+                        finite,
+                        jnp.max(jnp.abs(x + unit_rows.T @ z)) <= tol * jnp.maximum(1.0, jnp.max(jnp.abs(x))),
+                        jnp.min(slack) >= -tol,
+                        jnp.min(z) >= -tol,
+                        jnp.max(jnp.abs(z * slack)) <= tol * jnp.maximum(1.0, jnp.max(jnp.abs(z))),
+                    ]
+                )
             )
-        )
+            return x, optimal
+
+        def phase1_only() -> tuple[Array, Array]:
+            return jnp.zeros(n_af, dtype), jnp.zeros((), bool)
+
+        # Where phase 1 can't meet the constraints its point is the answer whatever
+        # phase 2 gives (`solved` needs both), so phase 2 runs only where it can.
+        x, optimal = jax.lax.cond(can_meet, least_norm_command, phase1_only)
         solved = jnp.logical_and(can_meet, optimal)
         b_D = offset + basis @ (scale * jnp.where(solved, x, phase1_b))
         status = jnp.where(solved, SOLVED, jnp.where(can_meet, NOT_CONVERGED, INFEASIBLE))

@@ -96,3 +96,47 @@ def test_ochs_defaults_are_with_qp_forces_defaults(d):
     if d == 3:  # the facet count reaches the forces
         coarse = with_qp_forces(problem, velocity, friction_facets=4)
         assert float(jnp.max(jnp.abs(coarse.action.b_D - composed.action.b_D))) > 1e-9
+
+
+@pytest.mark.parametrize("d, shape", [(2, (6, 1)), (3, (6, 1))])
+def test_infeasible_guards_keep_the_least_violation_command(d, shape):
+    """Where the guards can't be met (``force_command``'s status ``INFEASIBLE``),
+    ``with_qp_forces`` keeps the least-violation command and skips OCHS's QP (a
+    ``lax.cond``). That rests on the QP having no acceptable solution there: checked
+    on random problems (its solution rejected on every infeasible one), with both
+    branches exercised, batched (vmap runs both branches) and alone (the cond skips).
+    (Alone and batched may differ: phase 1's optimum can be flat, and qpax ends on
+    other points of it.)"""
+    from optimize.baselines import FRICTION_FACETS, _all_forces_qp, _baseline_budget, _guard_command
+    from optimize.force import INFEASIBLE
+    from optimize.random_problems import batch_problems
+
+    rng = np.random.default_rng(11 + d)
+    drawn = [random_problem(rng, d, int(rng.integers(1, 4))) for _ in range(160)]
+    problems = [p for p in drawn if (p.n_actuated, p.n_av) == shape][:24]
+    batch = batch_problems(problems, force_limit=100.0, min_normal_force=0.1)
+
+    def parts(problem):
+        velocity = ochs_velocity_command(problem)
+        command = _guard_command(problem, velocity, FRICTION_FACETS)
+        nan = jnp.full(problem.n_af, jnp.nan)  # the QP's result where it is rejected
+        qp = _all_forces_qp(problem, velocity, nan, _baseline_budget(problem), FRICTION_FACETS)
+        return command.status, command.b_D, qp, with_qp_forces(problem, velocity).action.b_D
+
+    def check(status, command_b_D, qp, b_D):
+        infeasible = status == INFEASIBLE
+        assert not np.isfinite(qp[infeasible]).any()  # rejected wherever the guards can't be met
+        close = dict(rtol=1e-12, atol=1e-12)  # the same solves in other fusions
+        np.testing.assert_allclose(b_D[infeasible], command_b_D[infeasible], **close)
+        accepted = ~infeasible & np.isfinite(qp).all(axis=-1)
+        np.testing.assert_allclose(b_D[accepted], qp[accepted], **close)
+        return infeasible, accepted
+
+    batched = [np.asarray(x) for x in jax.jit(jax.vmap(parts))(batch)]
+    infeasible, accepted = check(*batched)
+    assert len(problems) >= 12 and infeasible.any() and accepted.any(), batched[0]
+    alone = jax.jit(parts)
+    for index in [*np.flatnonzero(infeasible)[:3], *np.flatnonzero(accepted)[:2]]:
+        got = [np.asarray(x)[None] for x in alone(jax.tree.map(lambda x: x[index], batch))]
+        assert got[0][0] == batched[0][index], index  # the same status alone
+        check(*got)

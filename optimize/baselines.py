@@ -43,7 +43,7 @@ from jaxscore._nominal import force_equalities, natural_constraint
 from jaxscore._types import Action
 
 from .force import INFEASIBLE, ForceCommand, _qpax_solve, force_command, force_constraints
-from .goal import ActionProblem, rank_tolerance
+from .goal import ActionProblem, finite_force_limit, rank_tolerance
 
 HS_ITERATIONS = 50
 HS_STEP = 0.1
@@ -104,7 +104,7 @@ def with_qp_forces(
         raise ValueError(f"force_objective: expected 'all' or 'command', got {force_objective!r}")
     n_af = problem.n_af
     C, D = action.C, action.D
-    max_force = _baseline_budget(problem)
+    max_force = finite_force_limit(problem)
     command = _guard_command(problem, action, friction_facets)
     b_D = command.b_D
     if force_objective == "all" and n_af > 0:
@@ -117,18 +117,13 @@ def with_qp_forces(
     return Baseline(action=action, guards_met=command.feasible, cost=jnp.zeros((), C.dtype))
 
 
-def _baseline_budget(problem: ActionProblem) -> Array:
-    limit = problem.force_limit
-    return jnp.where(jnp.isfinite(limit), limit, 1e12)
-
-
 def _guard_command(problem: ActionProblem, action: Action, friction_facets: int) -> ForceCommand:
     """:func:`optimize.force.force_command` on the baselines' guards and budget."""
     return force_command(
         problem.system,
         action,
         min_normal_force=problem.min_normal_force,
-        max_force=_baseline_budget(problem),
+        max_force=finite_force_limit(problem),
         friction_facets=friction_facets,
     )
 

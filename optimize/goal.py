@@ -117,6 +117,13 @@ def force_scale(problem: ActionProblem) -> Array:
     return 1.0 + _linalg.safe_norm(problem.system.external_force) + problem.min_normal_force
 
 
+def finite_force_limit(problem: ActionProblem) -> Array:
+    """``force_limit`` with "no budget" (``inf``) read as ``1e12``: a finite bound
+    for the QPs' box rows and the starts' clip."""
+    limit = problem.force_limit
+    return jnp.where(jnp.isfinite(limit), limit, 1e12)
+
+
 def forces_infeasible(problem: ActionProblem) -> Bool[Array, ""]:
     """Whether no action keeps every active contact's ``lambda_n`` above ``n_min`` and
     every sticking contact inside its cone: the certificate of

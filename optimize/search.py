@@ -90,12 +90,7 @@ from ._solve import (
 from .baselines import ochs_velocity_command, with_qp_forces
 from ._velocity import slide_scores
 from .force import margin_force_command
-from .goal import ActionProblem, forces_infeasible
-
-
-def _budget(problem: ActionProblem) -> Array:
-    limit = problem.force_limit
-    return jnp.where(jnp.isfinite(limit), limit, 1e12)
+from .goal import ActionProblem, finite_force_limit, forces_infeasible
 
 
 # A start's force command stays within this share of the budget: the tanh chart
@@ -105,7 +100,7 @@ _START_BUDGET_SHARE = 0.99
 
 def _inside_budget(b_D: Array, problem: ActionProblem) -> Array:
     """``b_D`` made finite and strictly inside the budget (the tanh chart needs it)."""
-    max_force = _START_BUDGET_SHARE * _budget(problem)
+    max_force = _START_BUDGET_SHARE * finite_force_limit(problem)
     b_D = jnp.where(jnp.all(jnp.isfinite(b_D)), b_D, 0.0)
     return jnp.clip(b_D, -max_force, max_force)
 

@@ -107,8 +107,9 @@ def test_infeasible_guards_keep_the_least_violation_command(d, shape):
     branches exercised, batched (vmap runs both branches) and alone (the cond skips).
     (Alone and batched may differ: phase 1's optimum can be flat, and qpax ends on
     other points of it.)"""
-    from optimize.baselines import FRICTION_FACETS, _all_forces_qp, _baseline_budget, _guard_command
+    from optimize.baselines import FRICTION_FACETS, _all_forces_qp, _guard_command
     from optimize.force import INFEASIBLE
+    from optimize.goal import finite_force_limit
     from optimize.random_problems import batch_problems
 
     rng = np.random.default_rng(11 + d)
@@ -120,7 +121,7 @@ def test_infeasible_guards_keep_the_least_violation_command(d, shape):
         velocity = ochs_velocity_command(problem)
         command = _guard_command(problem, velocity, FRICTION_FACETS)
         nan = jnp.full(problem.n_af, jnp.nan)  # the QP's result where it is rejected
-        qp = _all_forces_qp(problem, velocity, nan, _baseline_budget(problem), FRICTION_FACETS)
+        qp = _all_forces_qp(problem, velocity, nan, finite_force_limit(problem), FRICTION_FACETS)
         return command.status, command.b_D, qp, with_qp_forces(problem, velocity).action.b_D
 
     def check(status, command_b_D, qp, b_D):

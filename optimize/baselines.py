@@ -42,6 +42,7 @@ from jaxscore import _linalg
 from jaxscore._nominal import force_equalities, natural_constraint
 from jaxscore._types import Action
 
+from . import force as _force
 from .force import INFEASIBLE, ForceCommand, _qpax_solve, force_command, force_constraints
 from .goal import ActionProblem, finite_force_limit, rank_tolerance
 
@@ -146,7 +147,8 @@ def _all_forces_qp(problem: ActionProblem, action: Action, fallback: Array, max_
     norm = jnp.maximum(jnp.linalg.norm(rows.rows, axis=1), 1e-12)
     G = jnp.where(rows.used[:, None], rows.rows / norm[:, None], 0.0)
     h = jnp.where(rows.used, rows.bound / norm, 1.0)
-    x, _ = _qpax_solve(Q, q, G, h)
+    # The module's count, read when traced (benchmarks/bench_qp_iterations.py varies it).
+    x, _ = _qpax_solve(Q, q, G, h, _force._QP_MAX_ITER)
     ok = jnp.all(jnp.isfinite(x)) & jnp.all(G @ jnp.where(jnp.isfinite(x), x, 0.0) <= h + 1e-6 * (1.0 + jnp.abs(h)))
     return jnp.where(ok, x, fallback)
 

@@ -39,6 +39,9 @@ jit-, vmap-friendly). We call it twice per problem, both times on well-posed QPs
    ourselves (qpax's own ``converged`` flag is unreliable here: it floors ``s`` and
    ``z`` at ``sqrt(eps)``, so its complementarity residual never gets below that).
 
+So every solve runs its iteration limit: 60 for phase 1, 30 for phase 2 (see
+``_QP_MAX_ITER`` below).
+
 Derivatives come from our own ``jax.custom_jvp`` of the KKT conditions (OptNet's
 differential, Amos & Kolter 2017) rather than ``qpax.solve_qp_primal``: that one is
 reverse-mode only (``custom_vjp``, so no ``jax.jacfwd``) and hides the dual variables
@@ -78,7 +81,19 @@ fit; no force command makes the system quasi-static."""
 
 STATUS_NAMES = ("solved", "infeasible", "not_converged", "no_equilibrium")
 
+# Interior-point iterations per solve. qpax never reports convergence at our
+# tolerance (it floors s and z at sqrt(eps)), so every solve runs all of them, and
+# each site gets the count its problems need, measured on the benchmark's problems
+# (benchmarks/bench_qp_iterations.py; docs/optimize.md, "Interior-point
+# iterations"). Phase 1 and force_margin_bound's LP (a certificate) keep 60: where
+# the guards can't be met phase 1's least-violation point sits on a flat optimum
+# and still moves between 40 and 60 iterations.
 _MAX_ITER = 60
+# Phase 2 and OCHS's force QP (strictly convex, used only where the guards can be
+# met), and the margin LP of margin_force_command: at 30 their results were within
+# 2.3e-12 (relative) of 60 iterations' on every benchmark shape group.
+_QP_MAX_ITER = 30
+_LP_MAX_ITER = 30
 # Phase-1 weight of |b|^2 + t^2 relative to t, in units where the constraint data is
 # O(1): small enough that t is the smallest violation to ~1e-6 of the data scale.
 _PHASE1_REGULARIZATION = 1e-6
@@ -289,8 +304,9 @@ def force_constraints(
 # A differentiable inequality-constrained QP: min 1/2 x'Qx + q'x  s.t.  Gx <= h.
 
 
-def _qpax_solve(Q: Array, q: Array, G: Array, h: Array) -> tuple[Array, Array]:
-    """qpax's interior point solve; returns ``(x, z)`` (possibly non-finite on failure)."""
+def _qpax_solve(Q: Array, q: Array, G: Array, h: Array, max_iter: int = _MAX_ITER) -> tuple[Array, Array]:
+    """qpax's interior point solve of ``max_iter`` iterations; returns ``(x, z)``
+    (possibly non-finite on failure)."""
     dtype = Q.dtype
     # XLA's GPU compiler (JAX 0.11.2's CUDA build) failed to emit the Triton fusion
     # that qpax's remove_inf_constraints forms when it fused the margin LP's h (a
@@ -309,19 +325,20 @@ def _qpax_solve(Q: Array, q: Array, G: Array, h: Array) -> tuple[Array, Array]:
             G,
             h,
             solver_tol=float(jnp.finfo(dtype).eps) ** 0.75,
-            max_iter=_MAX_ITER,
+            max_iter=max_iter,
         )
     return x.astype(dtype), z.astype(dtype)
 
 
-@jax.custom_jvp
-def _qp(Q: Array, q: Array, G: Array, h: Array) -> tuple[Array, Array]:
-    """``(x, z)``: primal and inequality-dual solution of the QP above."""
-    return _qpax_solve(Q, q, G, h)
+@functools.partial(jax.custom_jvp, nondiff_argnums=(4,))
+def _qp(Q: Array, q: Array, G: Array, h: Array, max_iter: int = _MAX_ITER) -> tuple[Array, Array]:
+    """``(x, z)``: primal and inequality-dual solution of the QP above (``max_iter``
+    static)."""
+    return _qpax_solve(Q, q, G, h, max_iter)
 
 
 @_qp.defjvp
-def _qp_jvp(primals: tuple, tangents: tuple) -> tuple:
+def _qp_jvp(max_iter: int, primals: tuple, tangents: tuple) -> tuple:
     """Differentiate the KKT conditions ``Qx + q + G'z = 0``, ``z_i (h - Gx)_i = 0``.
 
     Linearized: ``Q dx + G' dz = -(dQ x + dq + dG' z)`` and
@@ -332,7 +349,7 @@ def _qp_jvp(primals: tuple, tangents: tuple) -> tuple:
     """
     Q, q, G, h = primals
     dQ, dq, dG, dh = tangents
-    x, z = _qpax_solve(Q, q, G, h)
+    x, z = _qpax_solve(Q, q, G, h, max_iter)
     dtype = Q.dtype
     finite = jnp.logical_and(jnp.all(jnp.isfinite(x)), jnp.all(jnp.isfinite(z)))
     x_safe = jnp.where(finite, x, 0.0)
@@ -490,7 +507,7 @@ def force_command(
 
         def least_norm_command() -> tuple[Array, Array]:
             # Phase 2: the least-norm command, accepted only if its KKT conditions hold.
-            x, z = _qp(jnp.eye(n_af, dtype=dtype), jnp.zeros(n_af, dtype), unit_rows, scaled_bound)
+            x, z = _qp(jnp.eye(n_af, dtype=dtype), jnp.zeros(n_af, dtype), unit_rows, scaled_bound, _QP_MAX_ITER)
             finite = jnp.logical_and(jnp.all(jnp.isfinite(x)), jnp.all(jnp.isfinite(z)))
             x = jnp.where(finite, x, 0.0)
             z = jnp.where(finite, z, 0.0)
@@ -541,7 +558,7 @@ def _margin_at(rows: Array, bound: Array, used: Array, weight: Array, cap: Array
 
 
 def _max_margin(
-    rows: Array, bound: Array, used: Array, weight: Array, cap: Array, proximal_steps: int = 0
+    rows: Array, bound: Array, used: Array, weight: Array, cap: Array, proximal_steps: int = 0, max_iter: int = _MAX_ITER
 ) -> tuple[Array, Array]:
     """``x`` maximizing :func:`_margin_at`: the LP ``max t`` s.t. ``rows x + weight t <= bound``,
     ``t <= cap``, by qpax with a tiny ``|x|^2 + t^2`` regularization (``t`` optimal to
@@ -570,7 +587,7 @@ def _max_margin(
     solved = jnp.ones((), bool)
     for _ in range(1 + proximal_steps):
         # min reg/2 |x - x_k|^2 - t  (x_k = 0 first)
-        x_next, _ = _qp(reg * jnp.eye(n_x + 1, dtype=dtype), linear - reg * x, unit_rows, scaled_bound)
+        x_next, _ = _qp(reg * jnp.eye(n_x + 1, dtype=dtype), linear - reg * x, unit_rows, scaled_bound, max_iter)
         finite = jnp.all(jnp.isfinite(x_next))
         solved = solved & finite
         x = jnp.where(finite, x_next, x)
@@ -663,7 +680,7 @@ def margin_force_command(
     if n_af == 0:
         b_D = jnp.zeros((0,), dtype)
     else:
-        b_D = offset + basis @ _max_margin(rows @ basis, bound - rows @ offset, used, weight, cap)[0]
+        b_D = offset + basis @ _max_margin(rows @ basis, bound - rows @ offset, used, weight, cap, max_iter=_LP_MAX_ITER)[0]
         if max_force is not None:  # interior point rounding: never past the budget
             budget = jnp.broadcast_to(jnp.asarray(max_force, dtype), (n_af,))
             b_D = jnp.clip(b_D, -budget, budget)

@@ -19,9 +19,15 @@ the margin LP over the problems not certified infeasible (what ``search_batch``'
 starts solve), each version compiled ahead of time, 5 rounds in alternating order,
 the median.
 
+With ``--single COUNT``: also one problem's ``search`` (4 restarts, the benchmark's
+weights, ``default_solver()``) alone, for the first ``COUNT`` problems of the group
+not certified infeasible (the certified ones skip the solves changed here), both
+versions compiled ahead of time, 5 alternating rounds; per problem the median, then
+the median of the per-problem ratios.
+
 Usage::
 
-    .venv/bin/python benchmarks/bench_qp_iterations.py --dims 2 [--groups 9,1 6,1] [--out FILE]
+    .venv/bin/python benchmarks/bench_qp_iterations.py --dims 2 [--groups 9,1 6,1] [--single 12] [--out FILE]
 """
 
 from __future__ import annotations
@@ -82,7 +88,41 @@ def _run(pair, batch, keys):  # noqa: ANN001, ANN202
     return jax.block_until_ready(out)
 
 
-def run_group(d: int, key: tuple[int, int]) -> list[str]:
+def _single_lines(batch, keys, wanted: np.ndarray, count: int, after_counts: tuple) -> list[str]:  # noqa: ANN001
+    from optimize import search
+    from optimize._solve import default_solver
+
+    rows = wanted[:count]
+    take = lambda i: jax.tree.map(lambda x: x[i], batch)  # noqa: E731
+    solver = default_solver()
+
+    def one(problem, key):  # noqa: ANN001, ANN202
+        best = search(problem, key, 4, bench_optimize.WEIGHTS, solver)
+        return best.scores.crash, best.status
+
+    compiled = {}
+    for label, counts in (("before", (60, 60)), ("after", after_counts)):
+        force._QP_MAX_ITER, force._LP_MAX_ITER = counts
+        jax.clear_caches()
+        compiled[label] = jax.jit(one).lower(take(rows[0]), keys[rows[0]]).compile()
+    force._QP_MAX_ITER, force._LP_MAX_ITER = after_counts
+    times: dict = {label: [[] for _ in rows] for label in compiled}
+    for r in range(ROUNDS):
+        for label in ("before", "after") if r % 2 == 0 else ("after", "before"):
+            for j, i in enumerate(rows):
+                problem = take(i)
+                start = time.perf_counter()
+                jax.block_until_ready(compiled[label](problem, keys[i]))
+                times[label][j].append(time.perf_counter() - start)
+    median = {label: np.array([1e3 * np.median(t) for t in times[label]]) for label in times}
+    ratio = np.median(median["after"] / median["before"])
+    return [
+        f"    one problem's search alone, {rows.size} not certified: before {np.median(median['before']):.2f} ms, "
+        f"after {np.median(median['after']):.2f} ms (median); per-problem ratio, median {ratio:.2f}"
+    ]
+
+
+def run_group(d: int, key: tuple[int, int], single: int = 0) -> list[str]:
     _, batch = bench_search_parts.shape_group(d, key)
     count = jax.tree.leaves(batch)[0].shape[0]
     keys = jax.random.split(jax.random.key(0), count)
@@ -109,10 +149,12 @@ def run_group(d: int, key: tuple[int, int]) -> list[str]:
         else:
             parts.append(f"{name} {int(np.sum(after[name] != before[name]))} differ")
     ms = {label: 1e3 * np.median(t) / count for label, t in times.items()}
+    single_lines = _single_lines(batch, keys, wanted, single, after_counts) if single and wanted.size else []
     return [
         f"  group {key}: {count} problems ({count - wanted.size} certified); " + ", ".join(parts),
         f"    OCHS forces + margin LP: before {ms['before']:.3f} ms/problem, after {ms['after']:.3f} "
         f"({ms['after'] / ms['before']:.2f}x), load1={os.getloadavg()[0]:.1f}",
+        *single_lines,
     ]
 
 
@@ -120,6 +162,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--dims", type=int, default=2)
     parser.add_argument("--groups", nargs="*", default=None, help="n_a,n_av of the shape groups (default: all)")
+    parser.add_argument("--single", type=int, default=0, help="problems timed alone per group (0: none)")
     parser.add_argument("--out", default=None, help="append the report to this file")
     args = parser.parse_args(argv)
     _, groups = bench_search_parts.shape_group(args.dims, (-1, -1))
@@ -132,7 +175,7 @@ def main(argv: list[str] | None = None) -> int:
     ]
     print(lines[0], flush=True)
     for key in groups:
-        group_lines = run_group(args.dims, key)
+        group_lines = run_group(args.dims, key, args.single)
         print("\n".join(group_lines), flush=True)
         lines += group_lines
     if args.out:

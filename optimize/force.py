@@ -85,13 +85,15 @@ STATUS_NAMES = ("solved", "infeasible", "not_converged", "no_equilibrium")
 # tolerance (it floors s and z at sqrt(eps)), so every solve runs all of them, and
 # each site gets the count its problems need, measured on the benchmark's problems
 # (benchmarks/bench_qp_iterations.py; docs/optimize.md, "Interior-point
-# iterations"). Phase 1 and force_margin_bound's LP (a certificate) keep 60: where
+# iterations per site"). Phase 1 and force_margin_bound's LP (a certificate) keep 60: where
 # the guards can't be met phase 1's least-violation point sits on a flat optimum
 # and still moves between 40 and 60 iterations.
 _MAX_ITER = 60
 # Phase 2 and OCHS's force QP (strictly convex, used only where the guards can be
-# met), and the margin LP of margin_force_command: at 30 their results were within
-# 2.3e-12 (relative) of 60 iterations' on every benchmark shape group.
+# met), and the margin LP of margin_force_command: at 30 the QPs' commands and the
+# LP's margin were within 2.3e-12 (relative) of 60 iterations' on every benchmark
+# shape group (the LP's command too, but where the margin reaches its cap and its
+# maximizers form a set).
 _QP_MAX_ITER = 30
 _LP_MAX_ITER = 30
 # Phase-1 weight of |b|^2 + t^2 relative to t, in units where the constraint data is

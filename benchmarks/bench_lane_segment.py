@@ -12,6 +12,9 @@ Usage::
     .venv/bin/python benchmarks/bench_lane_segment.py 2 9,1 5,10,3 6   # dims, group, segments, rounds
 """
 
+import functools
+import importlib
+import os
 import sys
 import time
 from pathlib import Path
@@ -35,21 +38,17 @@ variants = [int(x) for x in sys.argv[3].split(",")]
 rounds = int(sys.argv[4])
 problems, batch = bench_search_parts.shape_group(d, key)
 count, solver = len(problems), default_solver()
-# search_batch calls solve_lanes without a segment, so its default is the knob.
-code = lanes.solve_lanes.__code__
-names = code.co_varnames[: code.co_argcount]
-defaults = list(lanes.solve_lanes.__defaults__)
-segment_index = names.index("segment") - (len(names) - len(defaults))
+search_module = importlib.import_module("optimize.search")  # `optimize.search` is also the function
 
 
 def run(segment: int):  # noqa: ANN201
-    defaults[segment_index] = segment
-    lanes.solve_lanes.__defaults__ = tuple(defaults)
+    # search_batch calls solve_lanes without a segment: give it this one.
+    search_module.solve_lanes = functools.partial(lanes.solve_lanes, segment=segment)
     best = search_batch(batch, jax.random.key(0), 4, bench_optimize.WEIGHTS, solver, chunk_size=count, progress=False)
     return jax.block_until_ready(best)
 
 
-print(f"d={d} {key}: {count} problems x 4 restarts, one device, load1 {__import__('os').getloadavg()[0]:.1f}")
+print(f"d={d} {key}: {count} problems x 4 restarts, one device, load1 {os.getloadavg()[0]:.1f}")
 results = {}
 for segment in variants:
     start = time.perf_counter()

@@ -47,7 +47,6 @@ import numpy as np  # noqa: E402
 import bench_optimize  # noqa: E402  (beside this script)
 import bench_search_parts  # noqa: E402
 from optimize import force  # noqa: E402
-from optimize.force import margin_force_command  # noqa: E402
 from optimize._frames import params_from_action, params_to_action  # noqa: E402
 from optimize.baselines import FRICTION_FACETS, _guard_command, ochs_velocity_command, with_qp_forces  # noqa: E402
 
@@ -66,9 +65,8 @@ def _margin(problem, key):  # noqa: ANN001, ANN202
     velocity = ochs_velocity_command(problem)
     chart = params_to_action(params_from_action(problem, velocity, key), problem)
     take, margin_force = search_module._margin_force(problem, chart)
-    # The LP's value, at _margin_force's budget: unique where its maximizer is not.
-    inside = search_module._START_BUDGET_SHARE * problem.force_limit
-    margin = margin_force_command(problem.system, chart, problem.min_normal_force, max_force=inside).margin
+    # The LP's value (the LP _margin_force solves): unique where its maximizer is not.
+    margin = search_module._start_margin_command(problem, chart).margin
     return {"take": take, "margin": margin, "margin_force": margin_force}
 
 

@@ -89,7 +89,7 @@ from ._solve import (
 )
 from .baselines import ochs_velocity_command, with_qp_forces
 from ._velocity import slide_scores
-from .force import margin_force_command
+from .force import ForceMargin, margin_force_command
 from .goal import ActionProblem, finite_force_limit, forces_infeasible
 
 
@@ -279,14 +279,20 @@ def _with_margin_force(problem: ActionProblem, params: ActionParams) -> ActionPa
     return params._replace(force=jnp.where(take, force, params.force))
 
 
+def _start_margin_command(problem: ActionProblem, action: Action) -> ForceMargin:
+    """:func:`optimize.force.margin_force_command` for ``action``'s velocity command,
+    within the starts' share of the budget."""
+    limit = problem.force_limit
+    inside = jnp.where(jnp.isfinite(limit), _START_BUDGET_SHARE * limit, jnp.inf)
+    return margin_force_command(problem.system, action, problem.min_normal_force, max_force=inside)
+
+
 def _margin_force(problem: ActionProblem, action: Action) -> tuple[Array, Array]:
     """Whether the margin LP's command for ``action``'s velocity command has a positive
     margin (and is usable), and its force parameter (that of ``b_D = 0`` where not)."""
-    limit = problem.force_limit
-    inside = jnp.where(jnp.isfinite(limit), _START_BUDGET_SHARE * limit, jnp.inf)
-    best = margin_force_command(problem.system, action, problem.min_normal_force, max_force=inside)
+    best = _start_margin_command(problem, action)
     take = (best.margin > 0) & best.in_equilibrium & jnp.all(jnp.isfinite(best.b_D))
-    return take, _force_parameter(jnp.where(take, best.b_D, 0.0), limit)
+    return take, _force_parameter(jnp.where(take, best.b_D, 0.0), problem.force_limit)
 
 
 def _rescore_priority(problem: ActionProblem, solutions: Solution) -> Array:

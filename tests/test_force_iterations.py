@@ -16,7 +16,6 @@ import numpy as np
 import pytest
 
 from optimize import force
-from optimize.force import margin_force_command
 from optimize._frames import params_from_action, params_to_action
 from optimize.baselines import FRICTION_FACETS, _guard_command, ochs_velocity_command, with_qp_forces
 from optimize.random_problems import batch_problems, random_problem
@@ -32,12 +31,11 @@ def _force_parts(problem, key):  # noqa: ANN001, ANN202
     command = _guard_command(problem, velocity, FRICTION_FACETS)
     chart = params_to_action(params_from_action(problem, velocity, key), problem)
     take, _ = search_module._margin_force(problem, chart)
-    # The margin LP's value at _margin_force's budget. Its maximizer is not compared:
+    # The margin LP's value (the LP _margin_force solves). Its maximizer is not compared:
     # where the margin reaches its cap the maximizers form a set, and the command moves
     # along it between iteration counts (30, 40, 50 and 60 all differ on such a
     # spatial benchmark problem, the margin the same).
-    inside = search_module._START_BUDGET_SHARE * problem.force_limit
-    margin = margin_force_command(problem.system, chart, problem.min_normal_force, max_force=inside).margin
+    margin = search_module._start_margin_command(problem, chart).margin
     ochs = with_qp_forces(problem, velocity)
     return command.status, command.b_D, ochs.action.b_D, ochs.guards_met, take, margin
 

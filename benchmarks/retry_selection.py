@@ -37,12 +37,10 @@ jax.config.update("jax_enable_x64", True)
 
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
-import optax  # noqa: E402
 
 import bench_optimize  # noqa: E402  (beside this script)
 import bench_search_parts  # noqa: E402
 from _results import write_results  # noqa: E402
-from optimize._frames import block_mask, cayley  # noqa: E402
 from optimize._solve import all_positive_status, default_solver  # noqa: E402
 
 S = sys.modules["optimize.search"]  # `import optimize.search` gives the function
@@ -51,41 +49,23 @@ KEEP = 4
 FIRST_STEPS = 30
 
 
-def _ascent(problem, start, steps: int):  # noqa: ANN001, ANN202
-    """``search._ascended_frame`` without its final margin LP: ``steps`` Adam steps up
-    the velocity margin, the chart re-centred there."""
-    optimizer = optax.adam(S.RETRY_ASCENT_RATE)
-
-    def margin(skew):  # noqa: ANN001, ANN202
-        return S._velocity_margin(problem, start._replace(skew=skew))
-
-    def step(carry, _):  # noqa: ANN001, ANN202
-        skew, state = carry
-        updates, state = optimizer.update(-S._finite(jax.grad(margin)(skew)), state)
-        return (skew + updates, state), None
-
-    (skew, _), _ = jax.lax.scan(step, (start.skew, optimizer.init(start.skew)), None, length=steps)
-    skew = jnp.where(jnp.all(jnp.isfinite(skew)), skew, start.skew)
-    rotation = cayley(jnp.where(block_mask(problem), skew - skew.T, 0.0))
-    return start._replace(base=start.base @ rotation, skew=jnp.zeros_like(skew))
-
-
 def _where(mask, a, b):  # noqa: ANN001, ANN202
     return jax.tree.map(lambda x, y: jnp.where(mask.reshape(mask.shape + (1,) * (x.ndim - mask.ndim)), x, y), a, b)
 
 
 def _selected_starts(problem, key, first_steps: int):  # noqa: ANN001, ANN202
     """The round's 16 starts (as ``_retry_starts`` draws them), ascended ``first_steps``
-    where needed, the ``KEEP`` of largest velocity margin ascended to 100 steps, with
-    the margin LP's force command where their ascent ran (as ``_ascended_frame``)."""
+    where needed (``search._ascended_chart``: no margin LP yet), the ``KEEP`` of
+    largest velocity margin ascended to 100 steps, with the margin LP's force command
+    where their ascent ran (as ``search._ascended_frame``)."""
     starts = S.initial_params(problem, jax.random.fold_in(key, 1), S.RETRY_RESTARTS, from_ochs=False)
     needed = jax.vmap(lambda s: S._needs_ascent(problem, s))(starts)
-    first = _where(needed, jax.vmap(lambda s: _ascent(problem, s, first_steps))(starts), starts)
+    first = _where(needed, jax.vmap(lambda s: S._ascended_chart(problem, s, first_steps, S.RETRY_ASCENT_RATE))(starts), starts)
     margins = jax.vmap(lambda s: S._velocity_margin(problem, s))(first)
     top = jnp.argsort(-jnp.where(jnp.isnan(margins), -jnp.inf, margins))[:KEEP]
     kept = jax.tree.map(lambda x: x[top], first)
     rest = S.RETRY_ASCENT_STEPS - first_steps
-    more = jax.vmap(lambda s: _ascent(problem, s, rest))(kept) if rest > 0 else kept
+    more = jax.vmap(lambda s: S._ascended_chart(problem, s, rest, S.RETRY_ASCENT_RATE))(kept) if rest > 0 else kept
     more = jax.vmap(lambda s: S._with_margin_force(problem, s))(more)
     return _where(needed[top], more, kept)
 

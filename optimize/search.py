@@ -214,16 +214,10 @@ def _velocity_margin(problem: ActionProblem, params: ActionParams) -> Array:
     return jnp.minimum(crash_from_angles(action.C, problem.natural_projector), slide)
 
 
-def _ascended_frame(problem: ActionProblem, start: ActionParams, steps: int, rate: float = _ASCENT_RATE) -> ActionParams:
+def _ascended_chart(problem: ActionProblem, start: ActionParams, steps: int, rate: float = _ASCENT_RATE) -> ActionParams:
     """``start`` moved ``steps`` Adam steps up :func:`_velocity_margin` (its subgradient),
-    the chart re-centred there (``base <- base cay(A)``, ``skew = 0``), with the margin
-    LP's force command where the velocity scores end positive (:func:`_with_margin_force`).
-
-    On planar benchmark problems where the region of ``S_slide > 0`` is a small part of
-    the chart (2 of 502 uniform samples), 200 such steps reached it from a third of
-    random frames (docs/optimize.md, "Velocity ascent"); the feasibility phase, which
-    moves forces and velocity together, mostly does not.
-    """
+    the chart re-centred there (``base <- base cay(A)``, ``skew = 0``); the force
+    parameter unchanged."""
     optimizer = optax.adam(rate)
 
     def margin(skew: Array) -> Array:
@@ -241,8 +235,19 @@ def _ascended_frame(problem: ActionProblem, start: ActionParams, steps: int, rat
     (skew, _), _ = jax.lax.scan(step, (start.skew, state), None, length=steps)
     skew = jnp.where(jnp.all(jnp.isfinite(skew)), skew, start.skew)
     rotation = cayley(jnp.where(block_mask(problem), skew - skew.T, 0.0))
-    centred = start._replace(base=start.base @ rotation, skew=jnp.zeros_like(skew))
-    return _with_margin_force(problem, centred)
+    return start._replace(base=start.base @ rotation, skew=jnp.zeros_like(skew))
+
+
+def _ascended_frame(problem: ActionProblem, start: ActionParams, steps: int, rate: float = _ASCENT_RATE) -> ActionParams:
+    """:func:`_ascended_chart` of ``start``, with the margin LP's force command where the
+    velocity scores end positive (:func:`_with_margin_force`).
+
+    On planar benchmark problems where the region of ``S_slide > 0`` is a small part of
+    the chart (2 of 502 uniform samples), 200 such steps reached it from a third of
+    random frames (docs/optimize.md, "Velocity ascent"); the feasibility phase, which
+    moves forces and velocity together, mostly does not.
+    """
+    return _with_margin_force(problem, _ascended_chart(problem, start, steps, rate))
 
 
 def _check_count(name: str, value: int, minimum: int = 0) -> None:

@@ -57,7 +57,7 @@ import numpy as np  # noqa: E402
 import jaxscore  # noqa: E402
 from jaxscore._batch import default_mesh  # noqa: E402
 from optimize._objective import Weights  # noqa: E402
-from optimize._solve import RESULTS, default_solver, make_solver  # noqa: E402
+from optimize._solve import RESULTS, default_solver, fast_solver, make_solver  # noqa: E402
 from optimize.baselines import hs, ochs  # noqa: E402
 from optimize.random_problems import batch_problems, random_problem  # noqa: E402
 from optimize.search import search, search_batch  # noqa: E402
@@ -96,6 +96,8 @@ def _timed(compiled, *args):  # noqa: ANN001, ANN202
 def solver_from_args(args: argparse.Namespace):  # noqa: ANN201
     if args.solver == "default":
         return default_solver()
+    if args.solver == "fast":
+        return fast_solver()
     if args.solver == "lbfgs":
         return make_solver("lbfgs", max_steps=args.lbfgs_steps, linesearch_steps=args.linesearch_steps)
     return make_solver("adam", max_steps=args.adam_steps, learning_rate=args.adam_lr)
@@ -202,7 +204,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--fingers", default="1,2,3", help="finger counts drawn from (uniformly)")
     parser.add_argument("--restarts", type=int, default=4)
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--solver", choices=("default", "adam", "lbfgs"), default="default")
+    parser.add_argument("--solver", choices=("default", "fast", "adam", "lbfgs"), default="default",
+                        help="default_solver(), fast_solver() (the same rules, 40 steps), or --lbfgs-steps / --adam-* ones")
     parser.add_argument("--lbfgs-steps", type=int, default=40)
     parser.add_argument("--linesearch-steps", type=int, default=5, help="lbfgs: 0 = no line search")
     parser.add_argument("--adam-steps", type=int, default=100)

@@ -64,9 +64,10 @@ def _ochs_forces(problem, key):  # noqa: ANN001, ANN202
 def _margin(problem, key):  # noqa: ANN001, ANN202
     velocity = ochs_velocity_command(problem)
     chart = params_to_action(params_from_action(problem, velocity, key), problem)
-    take, margin_force = search_module._margin_force(problem, chart)
-    # The LP's value (the LP _margin_force solves): unique where its maximizer is not.
-    margin = search_module._start_margin_command(problem, chart).margin
+    # The LP _margin_force solves, solved once; its value is unique where its maximizer is not.
+    best = search_module._start_margin_command(problem, chart)
+    take, margin_force = search_module._usable_margin_force(problem, best)
+    margin = best.margin
     return {"take": take, "margin": margin, "margin_force": margin_force}
 
 

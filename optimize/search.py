@@ -295,7 +295,11 @@ def _start_margin_command(problem: ActionProblem, action: Action) -> ForceMargin
 def _margin_force(problem: ActionProblem, action: Action) -> tuple[Array, Array]:
     """Whether the margin LP's command for ``action``'s velocity command has a positive
     margin (and is usable), and its force parameter (that of ``b_D = 0`` where not)."""
-    best = _start_margin_command(problem, action)
+    return _usable_margin_force(problem, _start_margin_command(problem, action))
+
+
+def _usable_margin_force(problem: ActionProblem, best: ForceMargin) -> tuple[Array, Array]:
+    """:func:`_margin_force` of an LP already solved (:func:`_start_margin_command`)."""
     take = (best.margin > 0) & best.in_equilibrium & jnp.all(jnp.isfinite(best.b_D))
     return take, _force_parameter(jnp.where(take, best.b_D, 0.0), problem.force_limit)
 

@@ -30,12 +30,13 @@ def _force_parts(problem, key):  # noqa: ANN001, ANN202
     velocity = ochs_velocity_command(problem)
     command = _guard_command(problem, velocity, FRICTION_FACETS)
     chart = params_to_action(params_from_action(problem, velocity, key), problem)
-    take, _ = search_module._margin_force(problem, chart)
-    # The margin LP's value (the LP _margin_force solves). Its maximizer is not compared:
-    # where the margin reaches its cap the maximizers form a set, and the command moves
-    # along it between iteration counts (30, 40, 50 and 60 all differ on such a
-    # spatial benchmark problem, the margin the same).
-    margin = search_module._start_margin_command(problem, chart).margin
+    # The margin LP _margin_force solves, solved once: whether its command is taken, and
+    # its value. Its maximizer is not compared: where the margin reaches its cap the
+    # maximizers form a set, and the command moves along it between iteration counts
+    # (30, 40, 50 and 60 all differ on such a spatial benchmark problem, the margin the same).
+    best = search_module._start_margin_command(problem, chart)
+    take, _ = search_module._usable_margin_force(problem, best)
+    margin = best.margin
     ochs = with_qp_forces(problem, velocity)
     return command.status, command.b_D, ochs.action.b_D, ochs.guards_met, take, margin
 

@@ -39,11 +39,25 @@ def shape_group(d: int, key: tuple[int, int], count: int = 1000):  # noqa: ANN20
     """The problems of ``bench_optimize.py``'s draw (``count`` problems of dimension
     ``d``) in the shape group ``key = (n_a, n_av)``, and their batch (its budget and
     minimum normal force); ``None`` when the draw has no such group."""
-    groups = dict(bench_optimize._draw_groups(np.random.default_rng(0), d, count, [1, 2, 3]))
+    groups = dict(_draw(d, count))
     if key not in groups:
         return None, sorted(groups)
-    problems = groups[key]
-    return problems, batch_problems(problems, force_limit=bench_optimize.FORCE_LIMIT, min_normal_force=bench_optimize.MIN_NORMAL_FORCE)
+    return groups[key], _batch(groups[key])
+
+
+def shape_groups(d: int, count: int = 1000):  # noqa: ANN201
+    """Every shape group of that draw, from one draw: ``(key, problems, batch)`` in
+    ``bench_optimize.py``'s order (each batch built when reached)."""
+    for key, problems in _draw(d, count):
+        yield key, problems, _batch(problems)
+
+
+def _draw(d: int, count: int) -> list:
+    return bench_optimize._draw_groups(np.random.default_rng(0), d, count, [1, 2, 3])
+
+
+def _batch(problems: list):  # noqa: ANN202
+    return batch_problems(problems, force_limit=bench_optimize.FORCE_LIMIT, min_normal_force=bench_optimize.MIN_NORMAL_FORCE)
 
 
 def add_group_arguments(parser) -> None:  # noqa: ANN001

@@ -94,8 +94,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", default=None)
     args = parser.parse_args(argv)
     weights, solver = bench_optimize.WEIGHTS, default_solver()
-    groups = bench_optimize._draw_groups(np.random.default_rng(0), args.dims, 1000, [1, 2, 3])
-    offsets = dict(zip([key for key, _ in groups], np.cumsum([0] + [len(p) for _, p in groups[:-1]])))
+    next_number = 0  # problems are numbered as in bench_optimize.py's per-problem files
     lines = [f"{platform.machine()} cpus={os.cpu_count()} load1={os.getloadavg()[0]:.1f} jax {jax.__version__}",
              f"d={args.dims}, bench_optimize.py's draw, first round: search_batch(restarts={RESTARTS}, retry_restarts=0), one device",
              f"variants: all = {S.RETRY_RESTARTS} starts x {S.RETRY_ASCENT_STEPS} ascent steps, all solved; "
@@ -103,9 +102,9 @@ def main(argv: list[str] | None = None) -> int:
              f"{S.RETRY_ASCENT_STEPS}, solved"]
     report: dict = {"dims": args.dims, "groups": {}}
     totals = {v: [0, 0.0] for v in VARIANTS}
-    for key, _ in groups:
-        _, batch = bench_search_parts.shape_group(args.dims, key)
-        count = int(jax.tree.leaves(batch)[0].shape[0])
+    for key, problems, batch in bench_search_parts.shape_groups(args.dims):
+        count, first_number = len(problems), next_number
+        next_number += count
         best = S.search_batch(batch, jax.random.key(0), RESTARTS, weights, solver, chunk_size=count, progress=False, retry_restarts=0)
         keys = jax.random.split(jax.random.key(0), count)
         wanted = np.flatnonzero(np.asarray(S._batch_needs_retry(batch, best)))
@@ -114,7 +113,7 @@ def main(argv: list[str] | None = None) -> int:
             continue
         index = jnp.asarray(S._padded_rows(wanted))
         subset, first = S._gather(batch, index), S._gather(best, index)
-        numbers = (offsets[key] + wanted).tolist()  # as in bench_optimize.py's per-problem files
+        numbers = (first_number + wanted).tolist()
         entry = {"retried": numbers}
         lines.append(f"group {key}: retried problems {numbers} (padded to {int(index.size)})")
         for variant in VARIANTS:

@@ -5,7 +5,7 @@
 (``optimize.forces_infeasible``) skips its solves, so the times of the two kinds
 differ by an order of magnitude, and the median over all mostly measures the
 certified ones. This script redraws the same problems (``bench_search_parts.shape_group``,
-no timing), takes their certificates, and prints both kinds' times.
+no timing; one draw per dimension), takes their certificates, and prints both kinds' times.
 
 Usage (the figures in README.md's target table)::
 
@@ -37,9 +37,9 @@ def main(argv: list[str] | None = None) -> int:
             report = json.load(handle)
         for dims, entry in report["dims"].items():
             alone: dict[bool, list[float]] = {True: [], False: []}
+            batches = {key: batch for key, _, batch in bench_search_parts.shape_groups(int(dims))}
             for group in entry["group_detail"]:
-                _, batch = bench_search_parts.shape_group(int(dims), (group["n_a"], group["n_av"]))
-                certified = np.asarray(jax.vmap(optimize.forces_infeasible)(batch))
+                certified = np.asarray(jax.vmap(optimize.forces_infeasible)(batches[(group["n_a"], group["n_av"])]))
                 for index, ms in enumerate(group.get("ours_single_ms", [])):
                     alone[bool(certified[index])].append(ms)
             print(f"{prefix} d={dims}")

@@ -32,7 +32,6 @@ import numpy as np  # noqa: E402
 
 import bench_objective  # noqa: E402  (beside this script)
 import bench_search_parts  # noqa: E402
-from optimize._frames import random_params  # noqa: E402
 from _results import write_results  # noqa: E402
 
 GROUPS = "2:9,1;3:6,1;3:18,1"
@@ -69,9 +68,7 @@ def main(argv: list[str] | None = None) -> int:
         if problems is None:
             print(f"--groups: no shape group {key} in d={d}; there are {batch}", file=sys.stderr)
             return 2
-        index = np.arange(args.evaluations) % len(problems)
-        pairs = jax.tree.map(lambda x: x[index], batch)
-        params = jax.vmap(random_params)(pairs, jax.random.split(jax.random.key(1), args.evaluations))
+        pairs, params = bench_search_parts.loss_pairs(batch, len(problems), args.evaluations)  # Part 2's of bench_search_pipeline.py
         inputs = {name: (_cast(params, dtype), _cast(pairs, dtype)) for name, dtype in [("float64", jnp.float64), ("float32", jnp.float32)]}
         compiled = {name: step.lower(*x).compile() for name, x in inputs.items()}
         outputs = {name: jax.block_until_ready(compiled[name](*inputs[name])) for name in compiled}

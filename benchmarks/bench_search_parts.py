@@ -28,6 +28,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import bench_optimize  # noqa: E402  (beside this script)
+from optimize._frames import random_params  # noqa: E402
 from optimize._lanes import solve_lanes  # noqa: E402
 from optimize._solve import _DEFAULT_STOPPING, make_solver  # noqa: E402
 from optimize.random_problems import batch_problems  # noqa: E402
@@ -58,6 +59,15 @@ def _draw(d: int, count: int) -> list:
 
 def _batch(problems: list):  # noqa: ANN202
     return batch_problems(problems, force_limit=bench_optimize.FORCE_LIMIT, min_normal_force=bench_optimize.MIN_NORMAL_FORCE)
+
+
+def loss_pairs(batch, count: int, evaluations: int = 1000):  # noqa: ANN001, ANN201
+    """``evaluations`` (problem, random start) pairs of a group's batch (``count``
+    problems, cycled), for timing the solver's loss vmapped over them: ``(problems,
+    params)``, the starts from ``jax.random.key(1)``."""
+    index = np.arange(evaluations) % count
+    problems = jax.tree.map(lambda x: x[index], batch)
+    return problems, jax.vmap(random_params)(problems, jax.random.split(jax.random.key(1), evaluations))
 
 
 def add_group_arguments(parser) -> None:  # noqa: ANN001

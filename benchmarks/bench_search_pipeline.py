@@ -55,7 +55,6 @@ import bench_search_parts  # noqa: E402
 import optimize._frames as frames  # noqa: E402
 from _results import write_results  # noqa: E402
 from jaxscore import _linalg  # noqa: E402
-from optimize._frames import random_params  # noqa: E402
 from optimize._lanes import solve_lanes  # noqa: E402
 from optimize._solve import default_solver  # noqa: E402
 
@@ -201,9 +200,7 @@ def _restore(originals: dict) -> None:
 
 def step_costs(batch, count: int, evaluations: int = 1000) -> dict[str, float]:  # noqa: ANN001
     """Microseconds per ``value_and_grad`` of the loss, plain and with each stand-in (and all)."""
-    index = np.arange(evaluations) % count
-    problems = jax.tree.map(lambda x: x[index], batch)
-    params = jax.vmap(random_params)(problems, jax.random.split(jax.random.key(1), evaluations))
+    problems, params = bench_search_parts.loss_pairs(batch, count, evaluations)
     costs = {}
     for names in [()] + [(name,) for name in STAND_INS] + [STAND_INS]:
         originals = _patched(names)

@@ -103,18 +103,26 @@ def solver_from_args(args: argparse.Namespace):  # noqa: ANN201
     return make_solver("adam", max_steps=args.adam_steps, learning_rate=args.adam_lr)
 
 
+def prune_from_args(args: argparse.Namespace) -> dict:
+    """``search_batch``'s ``prune`` keyword for ``--prune`` (none given: the library's default)."""
+    if args.prune == "default":
+        return {}
+    return {"prune": None if args.prune == "none" else float(args.prune)}
+
+
 def run_group(problems: list, args: argparse.Namespace, single: int) -> dict:
     batch = batch_problems(problems, force_limit=FORCE_LIMIT, min_normal_force=MIN_NORMAL_FORCE)
     count = len(problems)
     keys = jax.random.split(jax.random.key(args.seed), count)
     solver = solver_from_args(args)
     restarts, rank, schedule = args.restarts, args.infeasible_rank, args.schedule
+    prune = prune_from_args(args)
 
     devices = jax.local_devices() if (args.host_devices or 1) > 1 else None
 
     def ours_batch(p, key):  # noqa: ANN001, ANN202  (the batch: search_batch, --schedule)
         best = search_batch(p, key, restarts, WEIGHTS, solver, infeasible_rank=rank, chunk_size=count, progress=False,
-                            schedule=schedule, devices=devices)
+                            schedule=schedule, devices=devices, **prune)
         return jax.block_until_ready((best.scores, best.status, best.goal_included))
 
     def hs3_one(q, kk):  # noqa: ANN001, ANN202
@@ -212,6 +220,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--adam-lr", type=float, default=0.1)
     parser.add_argument("--infeasible-rank", choices=("weighted", "fewest_negative"), default="weighted")
     parser.add_argument("--schedule", choices=("lanes", "chunks"), default="lanes", help="search_batch's schedule")
+    parser.add_argument("--prune", default="default", help="search_batch's prune: a number, 'none', or 'default' (the library's)")
     parser.add_argument("--single", type=int, default=5, help="problems per shape group timed alone (0: none)")
     parser.add_argument("--only-groups", default=None, help="comma-separated group indices: run these, save each")
     parser.add_argument("--merge", action="store_true", help="summarize the saved groups of --out")

@@ -18,7 +18,9 @@ the running lanes fit half the slots, it moves them to the smallest that holds t
 same shapes, whatever its data, reuses them.
 
 Every lane goes through exactly the steps :func:`optimize._solve.run_stage` would
-give it, so the results are those of ``vmap(solve)``.
+give it, so the results are those of ``vmap(solve)``; unless ``prune`` is given, which
+stops a lane once it is clearly behind a feasible lane of its own problem
+(:func:`solve_lanes`).
 """
 
 from __future__ import annotations
@@ -34,7 +36,7 @@ from jaxtyping import Array, Int
 
 from ._frames import ActionParams
 from ._objective import Weights
-from ._solve import SolveState, Solver, _select
+from ._solve import PRUNE_EVERY, SolveState, Solver, _select, behind_best
 from .goal import ActionProblem
 
 
@@ -79,6 +81,24 @@ def _advance(
     return states, _finished(advanced, solver)
 
 
+@functools.partial(jax.jit, donate_argnums=(0,))
+def _mark_done(states: SolveState, mask: Array) -> SolveState:
+    """``states`` with ``done`` set where ``mask`` (``(L,)`` bool): lanes stopped by the host."""
+    return states._replace(done=states.done | mask)
+
+
+@jax.jit
+def _unmark_done(states: SolveState, mask: Array) -> SolveState:
+    """``states`` with ``done`` cleared where ``mask``: a pruned lane did not converge."""
+    return states._replace(done=states.done & ~mask)
+
+
+@jax.jit
+def _feasible_values(states: SolveState, slots: Array) -> Array:
+    """The best barrier-phase loss of each slot's lane, ``inf`` where still infeasible."""
+    return jnp.where(states.best_phase[slots] == 1, states.best_value[slots], jnp.inf)
+
+
 def padded_size(count: int) -> int:
     """``count`` (>= 1) rounded up to a power of two.
 
@@ -114,10 +134,11 @@ def solve_lanes(
     weights: Weights,
     solver: Solver,
     width: int = 256,
-    segment: int = 5,
+    segment: int = PRUNE_EVERY,
     min_width: int = 16,
     progress: bool = False,
     skip: Any = None,
+    prune: float | None = None,
 ) -> SolveState:
     """Final :class:`SolveState` of every lane (leaves stacked on axis 0, lane order).
 
@@ -136,9 +157,21 @@ def solve_lanes(
       progress: a tqdm bar of finished lanes on stderr.
       skip: optional ``(L,)`` bool (host): lanes never stepped, left at their
         initial state and marked done.
+      prune: optional relative margin. After each segment the host stops every
+        running lane whose best barrier-phase loss is worse than the best one of
+        its problem's lanes so far by more than ``prune * (1 + |best|)``
+        (:func:`optimize._solve.behind_best`), and hands its slot on, as
+        :func:`optimize._solve.race_stage` does within one problem's search. Such a lane has every score
+        positive but is climbing a lower optimum; on the benchmark's problems most
+        barrier-phase steps went to those (docs/optimize.md, "Pruned restarts"). A
+        stopped lane keeps its best point and is reported as not converged
+        (``done`` false). ``None``: every lane runs to its own stopping rule.
     """
+    problem_of = np.asarray(lane_problem, np.int32)
     lane_problem = jnp.asarray(lane_problem, jnp.int32)
     count = int(lane_problem.shape[0])
+    best = np.full(int(problem_of.max()) + 1 if count else 0, np.inf)  # per problem, for prune
+    pruned = np.zeros(count, bool)
     states = _init_lanes(problems, lane_problem, starts, weights, solver)
     if skip is not None and np.any(skip):
         # Marked done in the pool too, so a skipped lane used as a filler slot stays a no-op.
@@ -163,7 +196,17 @@ def solve_lanes(
     while running:
         # A copy: slots changes below, and on the CPU jax may alias a numpy argument.
         states, finished = _advance(states, slots.copy(), problems, lane_problem, weights, solver, segment)
-        finished = np.asarray(finished)
+        finished = np.array(finished)  # writable: pruned slots are finished too
+        if prune is not None:
+            values = np.asarray(_feasible_values(states, slots))
+            np.minimum.at(best, problem_of[slots], values)
+            stop = ~finished & ~done[slots] & behind_best(values, best[problem_of[slots]], prune)
+            if stop.any():
+                mask = np.zeros(count, bool)
+                mask[slots[stop]] = True
+                states = _mark_done(states, jnp.asarray(mask))
+                pruned |= mask
+                finished |= stop
         if bar is not None:
             bar.update(int(np.sum(finished & ~done[slots])))  # a filler's lane is already done
         done[slots[finished]] = True
@@ -181,4 +224,6 @@ def solve_lanes(
             slots = np.concatenate([live, np.full(width - live.size, filler)]).astype(np.int32)
     if bar is not None:
         bar.close()
+    if pruned.any():
+        states = _unmark_done(states, jnp.asarray(pruned))
     return states

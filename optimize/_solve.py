@@ -573,6 +573,59 @@ def run_stage(solver: Solver, problem: ActionProblem, params: ActionParams, weig
     return jax.lax.while_loop(cond, body, solver.init(params, problem, weights))
 
 
+PRUNE = 0.1
+"""The search's default ``prune`` (:func:`behind_best`): a restart whose loss is more
+than a tenth (of ``1 + |best|``) behind the best restart's is stopped. On the
+benchmark's problems the results did not move between 0.1 and 0.01 (docs/optimize.md,
+"Pruned restarts"); the larger stops fewer."""
+
+PRUNE_EVERY = 5
+"""Steps between pruning decisions (:func:`race_stage`; the lane pool's segment)."""
+
+
+def behind_best(values: Any, best: Any, prune: float) -> Any:
+    """Which feasible solves are clearly behind the best one (numpy or jax arrays).
+
+    ``values``: each solve's best barrier-phase loss (``inf`` while infeasible);
+    ``best``: the lowest such loss among the same problem's solves. Behind means
+    worse by more than ``prune * (1 + |best|)``; the best solve itself never is, so
+    a problem keeps a feasible solve once it has one.
+    """
+    return (values < float("inf")) & (values > best + prune * (1.0 + abs(best)))
+
+
+def race_stage(solver: Solver, problem: ActionProblem, starts: ActionParams, weights: Weights, prune: float) -> SolveState:
+    """:func:`run_stage` of every start (leaves stacked on axis 0), in one loop that
+    stops the solves clearly behind (:func:`behind_best`) every :data:`PRUNE_EVERY`
+    steps.
+
+    With every score positive, restarts mostly climb different local optima, and a
+    solve far below another one's loss seldom overtakes it; stopping it lets the loop
+    end when the leaders converge instead of when the slowest does. A stopped solve
+    keeps its best point and is reported as not converged (``done`` false). Apart
+    from that, each solve takes the steps :func:`run_stage` gives it.
+    """
+    states = jax.vmap(lambda start: solver.init(start, problem, weights))(starts)
+    finished = lambda st: st.done | (st.step >= solver.max_steps)  # noqa: E731
+    pruned = jnp.zeros(states.done.shape, bool)
+
+    def cond(carry: tuple[SolveState, Array, Array]) -> Array:
+        return jnp.any(~finished(carry[0]))
+
+    def body(carry: tuple[SolveState, Array, Array]) -> tuple[SolveState, Array, Array]:
+        current, pruned, count = carry
+        running = ~finished(current)
+        stepped = jax.vmap(lambda st: solver.step(st, problem, weights))(current)
+        current = jax.vmap(_select)(running, stepped, current)
+        count = count + 1
+        values = jnp.where(current.best_phase == 1, current.best_value, jnp.inf)
+        stop = (count % PRUNE_EVERY == 0) & ~finished(current) & behind_best(values, jnp.min(values), prune)
+        return current._replace(done=current.done | stop), pruned | stop, count
+
+    states, pruned, _ = jax.lax.while_loop(cond, body, (states, pruned, jnp.zeros((), jnp.int32)))
+    return states._replace(done=states.done & ~pruned)
+
+
 def solution_of(state: SolveState, problem: ActionProblem, weights: Weights, quick: bool = False) -> Solution:
     """The :class:`Solution` of a final loop state: :func:`finish` of its best point
     (:func:`quick_finish` with ``quick``, static: a candidate for the search's ranking)."""

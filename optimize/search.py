@@ -74,6 +74,7 @@ from ._frames import ActionParams, _force_parameter, block_mask, cayley, params_
 from ._objective import Weights, crash_from_angles, crash_surrogate
 from ._lanes import _gather, _scatter, _take, padded_size, solve_lanes
 from ._solve import (
+    PRUNE,
     RESULTS,
     Solution,
     Solver,
@@ -84,6 +85,7 @@ from ._solve import (
     finish,
     negative_groups,
     quick_finish,
+    race_stage,
     run_stage,
     solution_of,
 )
@@ -261,6 +263,12 @@ def _check_counts(restarts: int, ascent_steps: int, retry_restarts: int, retry_a
     _check_count("ascent_steps", ascent_steps)
     _check_count("retry_restarts", retry_restarts)
     _check_count("retry_ascent_steps", retry_ascent_steps)
+
+
+def _check_prune(prune: float | None) -> None:
+    """One-line ``ValueError`` unless ``prune`` is ``None`` or a real number >= 0."""
+    if prune is not None and (isinstance(prune, bool) or not isinstance(prune, (int, float, np.floating, np.integer)) or not prune >= 0):
+        raise ValueError(f"prune: expected a number >= 0 or None, got {prune!r}")
 
 
 def _needs_ascent(problem: ActionProblem, start: ActionParams) -> Array:
@@ -448,6 +456,7 @@ def _retried(
     restarts: int,
     ascent_steps: int,
     finalists: int = FINALISTS,
+    prune: float | None = None,
 ) -> Solution:
     """``best``, or where :func:`_needs_retry` the better of it and a second round's best.
 
@@ -458,7 +467,7 @@ def _retried(
 
     def second_round() -> Solution:
         starts = _retry_starts(problem, key, restarts, ascent_steps)
-        solutions = jax.vmap(lambda p: _quick_solve(problem, p, weights, solver))(starts)
+        solutions = _quick_solves(problem, starts, weights, solver, prune)
         again = best_of(problem, starts, solutions, weights, False, infeasible_rank, rescore=rescore, finalists=finalists)
         return _better(problem, best, again, weights, infeasible_rank)
 
@@ -476,7 +485,17 @@ def _quick_solve(problem: ActionProblem, start: ActionParams, weights: Weights, 
     return solution_of(run_stage(solver, problem, start, weights), problem, weights, quick=True)
 
 
-def _solutions(problem: ActionProblem, starts: ActionParams, weights: Weights, solver: Solver, skip_forces_infeasible: bool) -> Solution:
+def _quick_solves(problem: ActionProblem, starts: ActionParams, weights: Weights, solver: Solver, prune: float | None) -> Solution:
+    """:func:`_quick_solve` of every start; with ``prune``, raced (:func:`optimize._solve.race_stage`)."""
+    if prune is None:
+        return jax.vmap(lambda p: _quick_solve(problem, p, weights, solver))(starts)
+    states = race_stage(solver, problem, starts, weights, prune)
+    return jax.vmap(lambda state: solution_of(state, problem, weights, quick=True))(states)
+
+
+def _solutions(
+    problem: ActionProblem, starts: ActionParams, weights: Weights, solver: Solver, skip_forces_infeasible: bool, prune: float | None = None
+) -> Solution:
     """The solve of every start (candidates: :func:`quick_finish`); with
     ``skip_forces_infeasible``, where the problem's forces are certified
     infeasible, the starts unsolved instead (a ``lax.cond``:
@@ -488,7 +507,7 @@ def _solutions(problem: ActionProblem, starts: ActionParams, weights: Weights, s
     1000 spatial problems are certified (docs/optimize.md, "Certified infeasible forces")."""
 
     def solved() -> Solution:
-        return jax.vmap(lambda p: _quick_solve(problem, p, weights, solver))(starts)
+        return _quick_solves(problem, starts, weights, solver, prune)
 
     if not skip_forces_infeasible:
         return solved()
@@ -509,6 +528,7 @@ def search(
     retry_ascent_steps: int = RETRY_ASCENT_STEPS,
     skip_forces_infeasible: bool = True,
     finalists: int = FINALISTS,
+    prune: float | None = PRUNE,
 ) -> Solution:
     """Best of ``restarts`` solves of one problem (jittable, vmappable; ``restarts`` static).
 
@@ -529,6 +549,11 @@ def search(
     candidates, ranked by their quick scores (:func:`optimize._solve.quick_finish`),
     are scored exactly (:func:`optimize._solve.finish`) to pick the one returned
     (:func:`best_of`).
+    ``prune`` (static, default :data:`PRUNE`; ``None``: off): every
+    :data:`optimize._solve.PRUNE_EVERY` steps, stop the solves whose every score is
+    positive but whose loss is behind the best restart's by more than ``prune * (1 +
+    |best|)`` (:func:`optimize._solve.race_stage`), so the restarts stop when the
+    leaders converge (docs/optimize.md, "Pruned restarts").
 
     Examples:
       >>> import jax, jax.numpy as jnp, jaxscore
@@ -545,10 +570,13 @@ def search(
     _check_count("finalists", finalists)
     solver = default_solver() if solver is None else solver
     starts = initial_params(problem, key, restarts, from_ochs, ascent_steps)
-    solutions = _solutions(problem, starts, weights, solver, skip_forces_infeasible)
+    _check_prune(prune)
+    solutions = _solutions(problem, starts, weights, solver, skip_forces_infeasible, prune)
     best = best_of(problem, starts, solutions, weights, from_ochs, infeasible_rank, rescore=rescore, finalists=finalists)
     if retry_restarts > 0 and problem.n_av > 0:
-        best = _retried(problem, key, best, weights, solver, infeasible_rank, rescore, retry_restarts, retry_ascent_steps, finalists)
+        best = _retried(
+            problem, key, best, weights, solver, infeasible_rank, rescore, retry_restarts, retry_ascent_steps, finalists, prune
+        )
     return best
 
 
@@ -595,7 +623,9 @@ def _best_finalist(candidates: Solution, problem: ActionProblem, weights: Weight
 
 @functools.partial(
     jax.jit,
-    static_argnames=("restarts", "solver", "from_ochs", "infeasible_rank", "rescore", "ascent_steps", "skip_forces_infeasible", "finalists"),
+    static_argnames=(
+        "restarts", "solver", "from_ochs", "infeasible_rank", "rescore", "ascent_steps", "skip_forces_infeasible", "finalists", "prune"
+    ),
 )
 def _search_chunk(
     problems: ActionProblem,
@@ -609,13 +639,14 @@ def _search_chunk(
     ascent_steps: int = 0,
     skip_forces_infeasible: bool = True,
     finalists: int = FINALISTS,
+    prune: float | None = PRUNE,
 ) -> Solution:
     def one(problem: ActionProblem, key: Array) -> Solution:
         # No second round here: under vmap every problem would pay it; search_batch
         # retries the few that need it afterwards (_retried_batch).
         return search(
             problem, key, restarts, weights, solver, from_ochs, infeasible_rank, rescore, ascent_steps,
-            retry_restarts=0, skip_forces_infeasible=skip_forces_infeasible, finalists=finalists,
+            retry_restarts=0, skip_forces_infeasible=skip_forces_infeasible, finalists=finalists, prune=prune,
         )
 
     return jax.vmap(one)(problems, keys)
@@ -632,11 +663,12 @@ def _search_one(
     ascent_steps: int = 0,
     skip_forces_infeasible: bool = True,
     finalists: int = FINALISTS,
+    prune: float | None = PRUNE,
 ) -> Any:
     # One callable per configuration: sharded_map caches its compiled program per callable.
     return lambda problem, key: search(
         problem, key, restarts, weights, solver, from_ochs, infeasible_rank, rescore, ascent_steps,
-        retry_restarts=0, skip_forces_infeasible=skip_forces_infeasible, finalists=finalists,
+        retry_restarts=0, skip_forces_infeasible=skip_forces_infeasible, finalists=finalists, prune=prune,
     )
 
 
@@ -810,6 +842,7 @@ def _search_lanes(
     progress: bool,
     skip_forces_infeasible: bool = True,
     finalists: int = FINALISTS,
+    prune: float | None = None,
 ) -> Solution:
     """Best per problem of ``starts`` (``(count, restarts)``) by the ``"lanes"`` schedule,
     ``size * restarts`` lanes stepped at once. With ``skip_forces_infeasible`` the
@@ -819,7 +852,9 @@ def _search_lanes(
     lanes = _as_lanes(starts)
     lane_problem = jnp.asarray(np.repeat(np.arange(count, dtype=np.int32), restarts))
     skip = np.repeat(np.asarray(_batch_forces_infeasible(problems)), restarts) if skip_forces_infeasible else None
-    states = solve_lanes(problems, lane_problem, lanes, weights, solver, width=size * restarts, progress=progress, skip=skip)
+    states = solve_lanes(
+        problems, lane_problem, lanes, weights, solver, width=size * restarts, progress=progress, skip=skip, prune=prune
+    )
     solutions = _lane_solutions(problems, lane_problem, states, weights)
     rescored = _rescored_lanes(problems, restarts, solutions, weights) if rescore else None
     return _best_of_lanes(problems, starts, solutions, rescored, weights, from_ochs, infeasible_rank, finalists)
@@ -857,6 +892,7 @@ def _retried_batch(
     ascent_steps: int,
     size: int,
     finalists: int = FINALISTS,
+    prune: float | None = None,
 ) -> Solution:
     """:func:`_retried` of every problem (``keys`` their search keys), paying the second
     round only for those that need it: chosen on the host, solved as one lane pool
@@ -869,7 +905,7 @@ def _retried_batch(
     starts = _batch_retry_starts(subset, keys[index], restarts, ascent_steps)
     # No problem here is certified (its forces work): nothing to skip.
     again = _search_lanes(
-        subset, starts, weights, solver, False, infeasible_rank, rescore, min(size, int(index.size)), False, False, finalists
+        subset, starts, weights, solver, False, infeasible_rank, rescore, min(size, int(index.size)), False, False, finalists, prune
     )
     better = _batch_better(subset, _gather(best, index), again, weights, infeasible_rank)
     return _scatter(best, index, better)
@@ -897,10 +933,12 @@ def search_batch(
     skip_forces_infeasible: bool = True,
     devices: Sequence[jax.Device] | None = None,
     finalists: int = FINALISTS,
+    prune: float | None = PRUNE,
 ) -> Solution:
     """:func:`search` over a batch of problems (leaves stacked on axis 0).
 
-    Two schedules, with the same results (each restart takes the same steps):
+    Two schedules, with the same results (each restart takes the same steps; with
+    ``prune`` see below):
 
     * ``"lanes"`` (default): every ``(problem, restart)`` pair is a lane of
       :func:`optimize._lanes.solve_lanes`, ``chunk_size * restarts`` of them stepped
@@ -933,6 +971,13 @@ def search_batch(
     ``finalists``: as in :func:`search`; the lanes schedule ranks every lane by its
     quick scores and scores exactly only each problem's ``finalists`` best candidates.
 
+    ``prune``: as in :func:`search`. The lanes schedule decides it on the host
+    after each segment of the pool (:func:`optimize._lanes.solve_lanes`), against the
+    best of the problem's lanes so far; the chunks schedule within each problem's
+    search. A lane that starts later than its problem's others (the pool full) is
+    compared at other step counts, so the two schedules can stop different
+    restarts; with ``prune=None`` their results are the same.
+
     ``progress`` shows a tqdm bar on stderr (default: when more than ``chunk_size``
     problems).
 
@@ -957,6 +1002,7 @@ def search_batch(
         raise ValueError(f"infeasible_rank: expected one of {INFEASIBLE_RANKS}, got {infeasible_rank!r}")
     _check_counts(restarts, ascent_steps, retry_restarts, retry_ascent_steps)
     _check_count("finalists", finalists)
+    _check_prune(prune)
     solver = default_solver() if solver is None else solver
     count = int(jax.tree.leaves(problems)[0].shape[0])
     if count == 0:
@@ -968,7 +1014,7 @@ def search_batch(
         restarts=restarts, weights=weights, solver=solver, from_ochs=from_ochs, infeasible_rank=infeasible_rank,
         chunk_size=chunk_size, mesh=mesh, schedule=schedule, rescore=rescore, ascent_steps=ascent_steps,
         retry_restarts=retry_restarts, retry_ascent_steps=retry_ascent_steps, skip_forces_infeasible=skip_forces_infeasible,
-        finalists=finalists,
+        finalists=finalists, prune=prune,
     )
     if devices is None:
         return _search_batch_keys(problems, keys, progress=progress, **options)
@@ -1041,6 +1087,7 @@ def _search_batch_keys(
     retry_ascent_steps: int,
     skip_forces_infeasible: bool,
     finalists: int = FINALISTS,
+    prune: float | None = None,
 ) -> Solution:
     """The body of :func:`search_batch` (arguments checked), each problem's key given."""
     count = int(jax.tree.leaves(problems)[0].shape[0])
@@ -1050,16 +1097,18 @@ def _search_batch_keys(
         if ascent_steps > 0:
             starts = _ascended_lanes(problems, starts, from_ochs, ascent_steps)
         best = _search_lanes(
-            problems, starts, weights, solver, from_ochs, infeasible_rank, rescore, size, progress, skip_forces_infeasible, finalists
+            problems, starts, weights, solver, from_ochs, infeasible_rank, rescore, size, progress, skip_forces_infeasible, finalists,
+            prune,
         )
     else:
         best = _search_chunks(
             problems, keys, weights, restarts, solver, from_ochs, infeasible_rank, rescore, ascent_steps, size, progress,
-            mesh, skip_forces_infeasible, finalists,
+            mesh, skip_forces_infeasible, finalists, prune,
         )
     if retry_restarts > 0 and problems.n_av > 0:
         best = _retried_batch(
-            problems, keys, best, weights, solver, infeasible_rank, rescore, retry_restarts, retry_ascent_steps, size, finalists
+            problems, keys, best, weights, solver, infeasible_rank, rescore, retry_restarts, retry_ascent_steps, size, finalists,
+            prune,
         )
     return best
 
@@ -1079,6 +1128,7 @@ def _search_chunks(
     mesh: Any,
     skip_forces_infeasible: bool = True,
     finalists: int = FINALISTS,
+    prune: float | None = PRUNE,
 ) -> Solution:
     """The ``"chunks"`` schedule of :func:`search_batch` (first round only)."""
     count = int(jax.tree.leaves(problems)[0].shape[0])
@@ -1094,11 +1144,11 @@ def _search_chunks(
         if mesh is None:
             result = _search_chunk(
                 chunk, keys[index], weights, restarts, solver, from_ochs, infeasible_rank, rescore, ascent_steps,
-                skip_forces_infeasible, finalists,
+                skip_forces_infeasible, finalists, prune,
             )
         else:
             one = _search_one(
-                restarts, weights, solver, from_ochs, infeasible_rank, rescore, ascent_steps, skip_forces_infeasible, finalists
+                restarts, weights, solver, from_ochs, infeasible_rank, rescore, ascent_steps, skip_forces_infeasible, finalists, prune
             )
             result = sharded_map(one, chunk, keys[index], mesh=mesh)
         take = min(size, count - start)

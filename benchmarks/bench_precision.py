@@ -62,12 +62,10 @@ def main(argv: list[str] | None = None) -> int:
              f"value_and_grad of the solver's loss, {args.evaluations} vmapped, us each (median of {args.rounds} interleaved rounds)"]
     step = jax.jit(jax.vmap(jax.value_and_grad(bench_objective._loss)))
     for spec in args.groups.split(";"):
-        d, key = spec.split(":")
-        key = tuple(int(x) for x in key.split(","))
-        problems, batch = bench_search_parts.shape_group(int(d), key)
-        if problems is None:
-            print(f"--groups: no shape group {key} in d={d}; there are {batch}", file=sys.stderr)
+        found = bench_search_parts.group_from_spec(spec)
+        if found is None:
             return 2
+        d, key, problems, batch = found
         pairs, params = bench_search_parts.loss_pairs(batch, len(problems), args.evaluations)  # Part 2's of bench_search_pipeline.py
         inputs = {name: (_cast(params, dtype), _cast(pairs, dtype)) for name, dtype in [("float64", jnp.float64), ("float32", jnp.float32)]}
         compiled = {name: step.lower(*x).compile() for name, x in inputs.items()}

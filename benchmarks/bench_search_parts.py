@@ -70,6 +70,18 @@ def loss_pairs(batch, count: int, evaluations: int = 1000):  # noqa: ANN001, ANN
     return problems, jax.vmap(random_params)(problems, jax.random.split(jax.random.key(1), evaluations))
 
 
+def group_from_spec(spec: str):  # noqa: ANN201
+    """``(d, key, problems, batch)`` of a ``"d:n_a,n_av"`` spec (:func:`shape_group`);
+    ``None`` (the groups listed on stderr) when the draw has no such group."""
+    d, key = spec.split(":")
+    key = tuple(int(x) for x in key.split(","))
+    problems, batch = shape_group(int(d), key)
+    if problems is None:
+        print(f"--groups: no shape group {key} in d={d}; there are {batch}", file=sys.stderr)
+        return None
+    return int(d), key, problems, batch
+
+
 def add_group_arguments(parser) -> None:  # noqa: ANN001
     """``--dims`` and ``--group`` (``n_a,n_av``): the shape group of :func:`group_from_args`."""
     parser.add_argument("--dims", type=int, default=2)

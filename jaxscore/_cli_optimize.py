@@ -52,8 +52,28 @@ def add_parser(subparsers: Any) -> None:
     parser.add_argument("--retry-restarts", type=int, default=None,
                         help="random starts of the second round, for a problem whose best action fails on its velocity scores"
                              " alone (default 16; 0: off)")
+    parser.add_argument("--prune", default=None,
+                        help="stop a restart whose every score is positive once its loss is this far (relative) behind the"
+                             " best restart's (default 0.1; 'none': every restart runs to its own stopping rule)")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     parser.set_defaults(func=run)
+
+
+def parse_prune(text: str | None) -> Any:
+    """``--prune``: ``None`` (the search's default), ``"none"`` (off) or a number >= 0."""
+    from optimize._solve import PRUNE
+
+    if text is None:
+        return PRUNE
+    if text.strip().lower() == "none":
+        return None
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not value >= 0:
+        raise CliError(f"--prune: expected a number >= 0 or 'none', got {text!r}")
+    return value
 
 
 def parse_weights(text: str) -> Any:
@@ -196,11 +216,12 @@ def run(args: argparse.Namespace) -> int:
     if retry_restarts < 0:
         raise CliError(f"--retry-restarts: expected >= 0, got {retry_restarts}")
     weights = parse_weights(args.weights)
+    prune = parse_prune(args.prune)
     problem, info = load_problem(args.file)
     solver = default_solver() if args.method == "lbfgs" else make_solver("adam", max_steps=50, learning_rate=0.1)
     batch = jax.tree.map(lambda x: jnp.asarray(x)[None], problem)
     best = search_batch(batch, jax.random.key(args.seed), restarts=args.restarts, weights=weights, solver=solver, chunk_size=1, progress=False,
-                        ascent_steps=args.ascent_steps, retry_restarts=retry_restarts)
+                        ascent_steps=args.ascent_steps, retry_restarts=retry_restarts, prune=prune)
     best = jax.tree.map(lambda x: x[0], best)
     l = problem.system.n_contacts
     status = int(best.status)

@@ -63,6 +63,26 @@ def test_retry_restarts_option_reaches_the_search(capsys, monkeypatch, argv, exp
     assert out["status"] in ("successful", "max_steps_reached") and out["goal_included"]
 
 
+@pytest.mark.parametrize("argv, expected", [([], 0.1), (["--prune", "0.02"], 0.02), (["--prune", "none"], None)])
+def test_prune_option_reaches_the_search(capsys, monkeypatch, argv, expected):
+    """--prune goes to search_batch (0.1 by default; 'none': off)."""
+    import importlib
+
+    search_module = importlib.import_module("optimize.search")
+    seen = []
+    original = search_module.search_batch
+
+    def spy(*args, **kwargs):
+        seen.append(kwargs["prune"])
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(search_module, "search_batch", spy)
+    assert main(["optimize", "--json", "--restarts", "4", "--weights", "crash=1", *argv]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert seen == [expected]
+    assert out["status"] in ("successful", "max_steps_reached") and out["goal_included"]
+
+
 def test_certified_infeasible_forces_are_reported(capsys, tmp_path):
     """A finger of friction 0.05 on the block that slides on a floor of friction 0.3:
     no action keeps the finger sticking (the force certificate), and the JSON says so,
@@ -134,6 +154,8 @@ def test_table_output_bundled_block(capsys):
         (["optimize", "--restarts", "0"], "--restarts: expected >= 1"),
         (["optimize", "--ascent-steps", "-1"], "--ascent-steps: expected >= 0"),
         (["optimize", "--retry-restarts", "-2"], "--retry-restarts: expected >= 0"),
+        (["optimize", "--prune", "-1"], "--prune: expected a number >= 0 or 'none'"),
+        (["optimize", "--prune", "fast"], "--prune: expected a number >= 0 or 'none'"),
         (["optimize", "/nonexistent.json"], "/nonexistent.json:"),
     ],
 )

@@ -137,11 +137,11 @@ def lane_segments(batch, lane_inputs: tuple) -> tuple[dict, float, int]:  # noqa
     def timed(states, slots, *rest, **options):  # noqa: ANN001, ANN202
         before = np.asarray(states.step)[np.asarray(slots)]
         start = time.perf_counter()
-        states, finished = original(states, slots, *rest, **options)
+        states, finished, *values = original(states, slots, *rest, **options)
         finished = np.asarray(finished)  # the host waits for the segment here, as solve_lanes does
         seconds = time.perf_counter() - start
         log.append((int(slots.shape[0]), seconds, int((np.asarray(states.step)[np.asarray(slots)] - before).sum())))
-        return states, finished
+        return states, finished, *values
 
     run = lambda: solve_lanes(batch, lane_problem, lanes, weights, solver, width=int(lane_problem.shape[0]), skip=skip)  # noqa: E731
     jax.block_until_ready(run())  # compiles every width

@@ -64,11 +64,21 @@ def _finished(states: SolveState, solver: Solver) -> Array:
     return states.done | (states.step >= solver.max_steps)
 
 
+def _feasible_values(states: SolveState) -> Array:
+    """The best barrier-phase loss of each lane, ``inf`` where still infeasible."""
+    return jnp.where(states.best_phase == 1, states.best_value, jnp.inf)
+
+
 @functools.partial(jax.jit, static_argnames=("solver", "segment"), donate_argnums=(0,))
 def _advance(
     states: SolveState, slots: Array, problems: ActionProblem, lane_problem: Array, weights: Weights, solver: Solver, segment: int
-) -> tuple[SolveState, Array]:
-    """``segment`` steps of the lanes in ``slots``; returns the pool and their finished flags."""
+) -> tuple[SolveState, Array, Array]:
+    """``segment`` steps of the lanes in ``slots``.
+
+    Returns the pool, the slots' finished flags and their best barrier-phase losses
+    (``inf`` where still infeasible), which ``prune`` reads: returned here so that the
+    host reads both after one dispatch.
+    """
 
     def run(state: SolveState, problem: ActionProblem) -> SolveState:
         def body(_: Any, current: SolveState) -> SolveState:
@@ -78,7 +88,7 @@ def _advance(
 
     advanced = jax.vmap(run)(_take(states, slots), _take(problems, lane_problem[slots]))
     states = jax.tree.map(lambda pool, new: pool.at[slots].set(new), states, advanced)
-    return states, _finished(advanced, solver)
+    return states, _finished(advanced, solver), _feasible_values(advanced)
 
 
 @functools.partial(jax.jit, donate_argnums=(0,))
@@ -91,12 +101,6 @@ def _mark_done(states: SolveState, mask: Array) -> SolveState:
 def _unmark_done(states: SolveState, mask: Array) -> SolveState:
     """``states`` with ``done`` cleared where ``mask``: a pruned lane did not converge."""
     return states._replace(done=states.done & ~mask)
-
-
-@jax.jit
-def _feasible_values(states: SolveState, slots: Array) -> Array:
-    """The best barrier-phase loss of each slot's lane, ``inf`` where still infeasible."""
-    return jnp.where(states.best_phase[slots] == 1, states.best_value[slots], jnp.inf)
 
 
 def padded_size(count: int) -> int:
@@ -195,10 +199,10 @@ def solve_lanes(
     running = slots.size
     while running:
         # A copy: slots changes below, and on the CPU jax may alias a numpy argument.
-        states, finished = _advance(states, slots.copy(), problems, lane_problem, weights, solver, segment)
+        states, finished, values = _advance(states, slots.copy(), problems, lane_problem, weights, solver, segment)
         finished = np.array(finished)  # writable: pruned slots are finished too
         if prune is not None:
-            values = np.asarray(_feasible_values(states, slots))
+            values = np.asarray(values)
             np.minimum.at(best, problem_of[slots], values)
             stop = ~finished & ~done[slots] & behind_best(values, best[problem_of[slots]], prune)
             if stop.any():

@@ -24,14 +24,13 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 
-import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import bench_optimize  # noqa: E402  (beside this script)
 import bench_search_parts  # noqa: E402
 from _results import write_results  # noqa: E402
 from optimize._lanes import _take  # noqa: E402
-from optimize._solve import PRUNE_EVERY, behind_best, default_solver  # noqa: E402
+from optimize._solve import PRUNE_EVERY, _finished, _select, behind_best, default_solver  # noqa: E402
 
 search_module = sys.modules["optimize.search"]
 MARGINS = (1.0, 0.1, 0.01, 0.001)
@@ -51,9 +50,8 @@ def trace(batch, count: int, restarts: int):  # noqa: ANN001, ANN201
             problem = _take(batch, index)
 
             def body(state, _):  # noqa: ANN001, ANN202
-                finished = state.done | (state.step >= solver.max_steps)
-                stepped = solver.step(state, problem, weights)
-                state = jax.tree.map(lambda new, old: jnp.where(finished, old, new), stepped, state)
+                finished = _finished(state, solver)  # the lane pool's rule
+                state = _select(~finished, solver.step(state, problem, weights), state)
                 return state, (state.phase, state.best_value, finished)
 
             return jax.lax.scan(body, solver.init(start, problem, weights), None, length=solver.max_steps)[1]

@@ -36,7 +36,7 @@ from jaxtyping import Array, Int
 
 from ._frames import ActionParams
 from ._objective import Weights
-from ._solve import PRUNE_EVERY, SolveState, Solver, _select, behind_best
+from ._solve import PRUNE_EVERY, SolveState, Solver, _feasible_values, _finished, _select, behind_best
 from .goal import ActionProblem
 
 
@@ -58,15 +58,6 @@ def _scatter(tree: Any, index: Array, values: Any) -> Any:
 @functools.partial(jax.jit, static_argnames=("solver",))
 def _init_lanes(problems: ActionProblem, lane_problem: Array, starts: ActionParams, weights: Weights, solver: Solver) -> SolveState:
     return jax.vmap(lambda index, start: solver.init(start, _take(problems, index), weights))(lane_problem, starts)
-
-
-def _finished(states: SolveState, solver: Solver) -> Array:
-    return states.done | (states.step >= solver.max_steps)
-
-
-def _feasible_values(states: SolveState) -> Array:
-    """The best barrier-phase loss of each lane, ``inf`` where still infeasible."""
-    return jnp.where(states.best_phase == 1, states.best_value, jnp.inf)
 
 
 @functools.partial(jax.jit, static_argnames=("solver", "segment"), donate_argnums=(0,))

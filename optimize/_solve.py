@@ -594,6 +594,17 @@ def behind_best(values: Any, best: Any, prune: float) -> Any:
     return (values < float("inf")) & (values > best + prune * (1.0 + abs(best)))
 
 
+def _finished(states: SolveState, solver: Solver) -> Array:
+    """Whether each solve of ``states`` has stopped (converged, stalled or out of steps)."""
+    return states.done | (states.step >= solver.max_steps)
+
+
+def _feasible_values(states: SolveState) -> Array:
+    """The best barrier-phase loss of each solve, ``inf`` where still infeasible: what
+    :func:`behind_best` compares (here and in the lane pool, ``optimize._lanes``)."""
+    return jnp.where(states.best_phase == 1, states.best_value, jnp.inf)
+
+
 def race_stage(solver: Solver, problem: ActionProblem, starts: ActionParams, weights: Weights, prune: float) -> SolveState:
     """:func:`run_stage` of every start (leaves stacked on axis 0), in one loop that
     stops the solves clearly behind (:func:`behind_best`) every :data:`PRUNE_EVERY`
@@ -606,7 +617,7 @@ def race_stage(solver: Solver, problem: ActionProblem, starts: ActionParams, wei
     from that, each solve takes the steps :func:`run_stage` gives it.
     """
     states = jax.vmap(lambda start: solver.init(start, problem, weights))(starts)
-    finished = lambda st: st.done | (st.step >= solver.max_steps)  # noqa: E731
+    finished = functools.partial(_finished, solver=solver)
     pruned = jnp.zeros(states.done.shape, bool)
 
     def cond(carry: tuple[SolveState, Array, Array]) -> Array:
@@ -618,7 +629,7 @@ def race_stage(solver: Solver, problem: ActionProblem, starts: ActionParams, wei
         stepped = jax.vmap(lambda st: solver.step(st, problem, weights))(current)
         current = jax.vmap(_select)(running, stepped, current)
         count = count + 1
-        values = jnp.where(current.best_phase == 1, current.best_value, jnp.inf)
+        values = _feasible_values(current)
         stop = (count % PRUNE_EVERY == 0) & ~finished(current) & behind_best(values, jnp.min(values), prune)
         return current._replace(done=current.done | stop), pruned | stop, count
 

@@ -106,7 +106,11 @@ def _check_shape(name: str, value: Array | None, shape: tuple[int, ...], meaning
 
 
 def local_velocity_commands(
-    system: ContactSystem, action: Action, stacked_pinv: Array | None = None, normal_leverage: Array | None = None
+    system: ContactSystem,
+    action: Action,
+    stacked_pinv: Array | None = None,
+    normal_leverage: Array | None = None,
+    contacts: Array | None = None,
 ) -> tuple[Array, Array]:
     """``v_L*`` of eq. (28) for every contact at once, from one factorization of ``Lambda``.
 
@@ -128,31 +132,40 @@ def local_velocity_commands(
     normal row removed); entries of other contacts are computed but meaningless.
 
     Returns ``(v* (l, d), scale (l,))`` with ``scale = |M_i|_F |p_i|`` (see
-    :func:`slide_score_from_local`).
+    :func:`slide_score_from_local`); ``k`` rows with ``contacts``.
 
     ``stacked_pinv`` (``Lambda^+``, ``(n, n_av + l d)``) and ``normal_leverage``
     (``h_i``, ``(l,)``) may be given when the caller has them from a cheaper
     factorization (the optimizer: :mod:`optimize._velocity`); by default both come
     from one SVD of ``Lambda``.
+
+    ``contacts`` (``(k,)`` int, optional): compute only these contacts' rows, in this
+    order (``(k, d)`` and ``(k,)``; ``normal_leverage`` then ``(k,)``, theirs). Each
+    contact's row depends only on ``Lambda^+`` and its own Jacobian, so they are the
+    rows of all contacts at ``k / l`` of the per-contact cost (the optimizer asks for
+    the sliding contacts only: :attr:`optimize.ActionProblem.slide_contacts`).
     """
     l, d, n = system.jacobian.shape
     n_av = action.C.shape[0]
     _check_shape("stacked_pinv", stacked_pinv, (n, n_av + l * d), "(n, n_av + l d): Lambda^+")
-    _check_shape("normal_leverage", normal_leverage, (l,), "(l,): one per contact")
+    # Contact i's normal is row n_av + d i of Lambda.
+    if contacts is None:
+        k, jacobian, normal_rows = l, system.jacobian, n_av + d * jnp.arange(l)
+    else:
+        k, jacobian, normal_rows = contacts.shape[0], system.jacobian[contacts], n_av + d * contacts
+    _check_shape("normal_leverage", normal_leverage, (k,), "(l,): one per contact" if contacts is None else "(k,): one per entry of contacts")
     stacked, rhs = velocity_constraint(system, action)
     stacked_pinv = _linalg.pinv(stacked) if stacked_pinv is None else stacked_pinv
     particular = stacked_pinv @ rhs
     residual = rhs - stacked @ particular
     null_projector = jnp.eye(n, dtype=stacked.dtype) - stacked_pinv @ stacked
-    normal_rows = n_av + d * jnp.arange(l)  # row of contact i's normal in Lambda
-    direction = stacked_pinv[:, normal_rows].T  # g_i = Lambda^+ e_i, (l, n)
+    direction = stacked_pinv[:, normal_rows].T  # g_i = Lambda^+ e_i, (k, n)
     # h_i = (Lambda Lambda^+)_ii
     leverage = jnp.sum(stacked[normal_rows, :] * direction, axis=1) if normal_leverage is None else normal_leverage
     implied = 1.0 - leverage  # |(I - Lambda Lambda^+) e_i|^2
     independent = implied <= jnp.sqrt(jnp.finfo(stacked.dtype).eps)
     shift = jnp.where(independent, 0.0, _linalg.safe_divide(-residual[normal_rows], jnp.where(independent, 0.0, implied)))
-    point = particular[None, :] + shift[:, None] * direction  # p_i, (l, n)
-    jacobian = system.jacobian
+    point = particular[None, :] + shift[:, None] * direction  # p_i, (k, n)
     commanded = jnp.einsum("ldn,ln->ld", jacobian, point)
     free_direction = jnp.where(independent[:, None], jnp.einsum("ldn,ln->ld", jacobian, direction), 0.0)
     free = jnp.concatenate([jacobian @ null_projector, free_direction[:, :, None]], axis=2)  # K, (l, d, n+1)
@@ -164,7 +177,7 @@ def local_velocity_commands(
     cutoff = jax.vmap(_gram_cutoff)(free, scale_squared)
     range_projector = jax.vmap(_linalg.psd_range_projector)(gram, cutoff)
     local = commanded - jnp.einsum("lij,lj->li", range_projector, commanded)  # eq. (28)
-    scale = _linalg.safe_norm(jacobian.reshape(l, d * n)) * _linalg.safe_norm(point)
+    scale = _linalg.safe_norm(jacobian.reshape(k, d * n)) * _linalg.safe_norm(point)
     return local, scale
 
 

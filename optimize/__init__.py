@@ -43,6 +43,7 @@ from .goal import ActionProblem as ActionProblem
 from .goal import forces_infeasible as forces_infeasible
 from .goal import goal_inclusion as goal_inclusion
 from .goal import make_problem as make_problem
+from .goal import with_slide_contacts as with_slide_contacts
 from .search import search as search
 from .search import search_batch as search_batch
 from . import trajectory as trajectory

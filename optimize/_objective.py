@@ -173,7 +173,7 @@ def score_terms(action: Action, problem: ActionProblem, temperature: Array) -> S
         system, action, problem.force_particular, problem.force_null_projector, problem.force_cutoff
     )
     # The core's masked contact scores, the sliding ones from the problem's N^+ (optimize._velocity).
-    unmasked_slide = slide_scores(system, action, problem.natural_pinv, problem.natural_projector)
+    unmasked_slide = slide_scores(system, action, problem.natural_pinv, problem.natural_projector, problem.slide_contacts)
     exact = contact_scores(system, action, contact_force, unmasked_slide)
     crash = crash_surrogate(system, action.C, temperature, problem.natural_projector)
     engage, stick, slide = exact.engage, exact.stick, exact.slide

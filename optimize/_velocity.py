@@ -36,7 +36,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
-from jaxtyping import Array, Float
+from jaxtyping import Array, Float, Int
 
 from jaxscore import _linalg
 from jaxscore._nominal import natural_constraint
@@ -60,20 +60,32 @@ def stacked_pinv(
 
 
 def slide_scores(
-    system: ContactSystem, action: Action, natural_pinv: Float[Array, "n ld"], natural_projector: Float[Array, "n n"]
+    system: ContactSystem,
+    action: Action,
+    natural_pinv: Float[Array, "n ld"],
+    natural_projector: Float[Array, "n n"],
+    contacts: Int[Array, " k"] | None = None,
 ) -> Float[Array, " l"]:
     """:func:`jaxscore.slide_score` (eq. 33, every contact, unmasked) from ``N^+``.
 
     Equal to it wherever ``S_crash > 0`` (float64); see the module docstring.
+    ``contacts`` (optional, :attr:`optimize.ActionProblem.slide_contacts`): compute
+    only these contacts' scores; the others are 0 (meaningless: the caller masks
+    every contact that does not slide).
     """
     l, d, n = system.jacobian.shape
     natural = natural_constraint(system)
-    normal_rows = d * jnp.arange(l)
+    normal_rows = d * (jnp.arange(l) if contacts is None else contacts)
     leverage = jnp.sum(natural[normal_rows] * natural_pinv[:, normal_rows].T, axis=1)  # (N N^+)_ii
     m = action.C.shape[0] + natural.shape[0]
     # The core's relative rank tolerance for Lambda, against the scale of N (>= 1).
     scale = jax.lax.stop_gradient(jnp.maximum(1.0, _linalg.safe_norm(natural.reshape(-1))))
     cutoff = _linalg.rank_rtol(natural.dtype, m, n) * scale
     inverse = stacked_pinv(action.C, natural_pinv, natural_projector, cutoff)
-    local, local_scale = local_velocity_commands(system, action, inverse, leverage)
-    return jax.vmap(slide_score_from_local)(local, local_scale, system.mu)
+    local, local_scale = local_velocity_commands(system, action, inverse, leverage, contacts)
+    mu = system.mu if contacts is None else system.mu[contacts]
+    scores = jax.vmap(slide_score_from_local)(local, local_scale, mu)
+    if contacts is None:
+        return scores
+    # A contact listed twice (padding) gets the same value twice.
+    return jnp.zeros(l, scores.dtype).at[contacts].set(scores)

@@ -23,6 +23,7 @@ Rank decisions use one tolerance, :func:`rank_tolerance`.
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 import jax
@@ -103,6 +104,12 @@ class ActionProblem:
     S_stick,i)`` (:func:`optimize.force.force_margin_bound`); below
     ``-FORCE_BOUND_TOLERANCE`` times the force scale, no action keeps every contact
     engaged and sticking (:func:`forces_infeasible`)."""
+    slide_contacts: Int[Array, " k"]
+    """The contacts whose sliding scores the optimizer computes (``k <= l``; a contact
+    may repeat). :func:`make_problem` lists every contact (``arange(l)``);
+    :func:`with_slide_contacts` narrows a batch to its active sliding ones, which must
+    all be listed: on planar and spatial benchmark groups a solver step took 0.66-0.82x
+    as long with 3 of 9-12 contacts (docs/optimize.md, "Sliding contacts only")."""
     n_av: int = _static()
     """Number of velocity-controlled directions (static)."""
 
@@ -305,9 +312,46 @@ def make_problem(
         force_limit=force_limit,
         min_normal_force=min_normal_force,
         force_margin_bound=bound,
+        slide_contacts=jnp.arange(system.jacobian.shape[0], dtype=jnp.int32),
         n_av=n_av,
         **space,
     )
+
+
+def with_slide_contacts(problems: ActionProblem) -> ActionProblem:
+    """``problems`` (one, or a batch: any leading axes) with :attr:`ActionProblem.slide_contacts`
+    narrowed to each problem's active sliding contacts, padded to the batch's largest
+    count with a contact that does not slide (``k = 0`` when none slides). The
+    optimizer's results are those of the unnarrowed problems up to rounding (each
+    contact's sliding score depends on its own rows only: :func:`jaxscore.local_velocity_commands`).
+
+    Host-side (numpy on the concrete masks); :func:`optimize.search_batch` applies it.
+
+    Raises:
+      ValueError: ``problems`` are traced (under ``jit``/``vmap``): the count ``k``
+        is a shape, so it must be known here.
+
+    Examples:
+      >>> import jax.numpy as jnp, jaxscore
+      >>> system, _ = jaxscore.builders.planar_block(alpha=0.0, p_x=0.0)
+      >>> problem = make_problem(system, jnp.array([[1.0, 0, 0, 0, 0]]), jnp.array([1.0]))
+      >>> problem.slide_contacts.tolist(), with_slide_contacts(problem).slide_contacts.tolist()
+      ([0, 1, 2], [0, 1])
+    """
+    system = problems.system
+    if not (_is_concrete(system.sliding) and _is_concrete(system.active)):
+        raise ValueError("problems: with_slide_contacts needs concrete problems (not under jit/vmap): the sliding count is a shape")
+    sliding = np.asarray(system.sliding, bool) & np.asarray(system.active, bool)
+    l = sliding.shape[-1]
+    flat = sliding.reshape(-1, l)
+    k = int(flat.sum(axis=1).max()) if flat.size else 0
+    rows = np.zeros((flat.shape[0], k), np.int32)
+    for index, mask in enumerate(flat):
+        listed = np.flatnonzero(mask)
+        filler = np.flatnonzero(~mask)[:1]  # exists whenever padding is needed (fewer than k <= l slide)
+        rows[index] = np.concatenate([listed, np.repeat(filler, k - listed.size)])
+    contacts = jnp.asarray(rows.reshape(sliding.shape[:-1] + (k,)))
+    return dataclasses.replace(problems, slide_contacts=contacts)
 
 
 def goal_inclusion(system: ContactSystem, action: Action, G: Array, b_G: Array) -> tuple[Array, Array, Array]:

@@ -92,7 +92,7 @@ from ._solve import (
 from .baselines import ochs_velocity_command, with_qp_forces
 from ._velocity import slide_scores
 from .force import ForceMargin, margin_force_command
-from .goal import ActionProblem, finite_force_limit, forces_infeasible
+from .goal import ActionProblem, finite_force_limit, forces_infeasible, with_slide_contacts
 
 
 # A start's force command stays within this share of the budget: the tanh chart
@@ -212,7 +212,9 @@ def _velocity_margin(problem: ActionProblem, params: ActionParams) -> Array:
     system = problem.system
     action = params_to_action(params, problem)
     sliding = system.sliding & system.active
-    slide = jnp.min(jnp.where(sliding, slide_scores(system, action, problem.natural_pinv, problem.natural_projector), jnp.inf))
+    slide = jnp.min(
+        jnp.where(sliding, slide_scores(system, action, problem.natural_pinv, problem.natural_projector, problem.slide_contacts), jnp.inf)
+    )
     return jnp.minimum(crash_from_angles(action.C, problem.natural_projector), slide)
 
 
@@ -1007,6 +1009,8 @@ def search_batch(
     count = int(jax.tree.leaves(problems)[0].shape[0])
     if count == 0:
         raise ValueError("problems: expected a batch of at least one problem (leading axis 0), got 0")
+    # Each step then scores the batch's sliding contacts only (same results up to rounding).
+    problems = with_slide_contacts(problems)
     keys = jax.random.split(key, count)
     if progress is None:
         progress = count > max(1, min(chunk_size, count))

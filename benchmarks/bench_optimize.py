@@ -59,6 +59,7 @@ from jaxscore._batch import default_mesh  # noqa: E402
 from optimize._objective import Weights  # noqa: E402
 from optimize._solve import RESULTS, default_solver, fast_solver, make_solver  # noqa: E402
 from optimize.baselines import hs, ochs  # noqa: E402
+from optimize.goal import with_slide_contacts  # noqa: E402
 from optimize.random_problems import batch_problems, random_problem  # noqa: E402
 from optimize.search import search, search_batch  # noqa: E402
 from _results import write_results  # noqa: E402  (benchmarks/_results.py, beside this script)
@@ -165,7 +166,9 @@ def run_group(problems: list, args: argparse.Namespace, single: int) -> dict:
         return result
     # Problems alone, after compilation (ours: all restarts of one search, not under
     # vmap): the first `single` of the group, each the median of 3 calls. One
-    # compilation per group.
+    # compilation per group. The group's problems narrowed to their sliding contacts,
+    # as search_batch (and so the CLI) narrows its batch.
+    batch = with_slide_contacts(batch)
     def ours_alone(p, k):  # noqa: ANN001, ANN202
         best = search(p, k, restarts, WEIGHTS, solver, infeasible_rank=rank)
         return best.scores, best.status, best.goal_included

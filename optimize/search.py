@@ -556,6 +556,9 @@ def search(
     positive but whose loss is behind the best restart's by more than ``prune * (1 +
     |best|)`` (:func:`optimize._solve.race_stage`), so the restarts stop when the
     leaders converge (docs/optimize.md, "Pruned restarts").
+    A problem narrowed by :func:`optimize.with_slide_contacts` first (outside
+    ``jit``) scores only its sliding contacts' sliding scores, as :func:`search_batch`
+    does: the same results up to rounding, each step cheaper.
 
     Examples:
       >>> import jax, jax.numpy as jnp, jaxscore

@@ -108,8 +108,9 @@ class ActionProblem:
     """The contacts whose sliding scores the optimizer computes (``k <= l``; a contact
     may repeat). :func:`make_problem` lists every contact (``arange(l)``);
     :func:`with_slide_contacts` narrows a batch to its active sliding ones, which must
-    all be listed: on planar and spatial benchmark groups a solver step took 0.66-0.82x
-    as long with 3 of 9-12 contacts (docs/optimize.md, "Sliding contacts only")."""
+    all be listed: on planar and spatial benchmark groups the solver loss's gradient
+    took 0.79-0.91x as long with 2 of 6-12 contacts (docs/optimize.md, "Sliding
+    contacts only")."""
     n_av: int = _static()
     """Number of velocity-controlled directions (static)."""
 

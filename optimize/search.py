@@ -243,8 +243,9 @@ def _ascended_chart(problem: ActionProblem, start: ActionParams, steps: int, rat
 
 
 def _ascended_frame(problem: ActionProblem, start: ActionParams, steps: int, rate: float = _ASCENT_RATE) -> ActionParams:
-    """:func:`_ascended_chart` of ``start``, with the margin LP's force command where the
-    velocity scores end positive (:func:`_with_margin_force`).
+    """:func:`_ascended_chart` of ``start``, with the margin LP's force command for its
+    velocity command where that LP's margin is positive, whatever the velocity
+    scores (:func:`_with_margin_force`).
 
     On planar benchmark problems where the region of ``S_slide > 0`` is a small part of
     the chart (2 of 502 uniform samples), 200 such steps reached it from a third of

@@ -8,15 +8,11 @@ the ``l`` contacts. This times ``jit(vmap(value_and_grad))`` of the solver's los
 of ``bench_optimize.py``'s draw, the full and the narrowed problems alternating in
 one process (``--rounds`` each, the median kept), and the velocity ascent's margin
 gradient (``search._velocity_margin``) the same way. It also reports the largest
-difference of the two losses. With ``--whole``, the whole batch search too
-(``search_batch``'s body after its narrowing, one device, 4 restarts), full and
-narrowed alternating (``--whole-rounds``), and how many problems end all positive
-in each.
+difference of the two losses.
 
 Usage::
 
     .venv/bin/python benchmarks/bench_slide_contacts.py --groups 2:6,1 2:9,1 3:6,1 3:18,1 --out benchmarks/results/slide_contacts_cpu
-    .venv/bin/python benchmarks/bench_slide_contacts.py --groups 2:9,1 --whole --out benchmarks/results/slide_contacts_whole_cpu_d2_g91
 """
 
 from __future__ import annotations
@@ -34,9 +30,7 @@ jax.config.update("jax_enable_x64", True)
 import numpy as np  # noqa: E402
 
 import bench_objective  # noqa: E402  (beside this script)
-import bench_optimize  # noqa: E402
 import bench_search_parts  # noqa: E402
-from optimize._solve import all_positive_status, default_solver  # noqa: E402
 from optimize.goal import with_slide_contacts  # noqa: E402
 from _results import write_results  # noqa: E402
 
@@ -83,38 +77,10 @@ def time_group(spec: str, rounds: int, evaluations: int = 1000) -> dict:
     }
 
 
-def time_whole(spec: str, rounds: int, restarts: int = 4) -> dict:
-    """Seconds per problem (median of ``rounds`` alternating calls) of the batch
-    search of a shape group, full and narrowed, and each one's all-positive count."""
-    d, key, problems, batch = bench_search_parts.group_from_spec(spec)
-    count = len(problems)
-    keys = jax.random.split(jax.random.key(0), count)
-    solver = default_solver()
-    options = dict(
-        restarts=restarts, weights=bench_optimize.WEIGHTS, solver=solver, from_ochs=True, infeasible_rank="weighted",
-        chunk_size=count, progress=False, mesh=None, schedule="lanes", rescore=True, ascent_steps=0,
-        retry_restarts=search_module.RETRY_RESTARTS, retry_ascent_steps=search_module.RETRY_ASCENT_STEPS, skip_forces_infeasible=True,
-        finalists=search_module.FINALISTS, prune=search_module.PRUNE,
-    )
-    variants = {"full": batch, "narrowed": with_slide_contacts(batch)}
-    positive = {}
-    for name, problems_ in variants.items():  # compile, and the results
-        best = search_module._search_batch_keys(problems_, keys, **options)
-        positive[name] = int(np.sum(np.asarray(all_positive_status(best.status))))
-    times: dict[str, list[float]] = {name: [] for name in variants}
-    for _ in range(rounds):
-        for name, problems_ in variants.items():
-            times[name].append(_seconds(lambda p: search_module._search_batch_keys(p, keys, **options).status, (problems_,)))
-    return {"d": d, "group": list(key), "count": count, "ms_per_problem": {n: 1e3 * float(np.median(t)) / count for n, t in times.items()},
-            "all_positive": positive}
-
-
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--groups", nargs="+", default=["2:6,1", "2:9,1", "3:6,1", "3:18,1"], help="d:n_a,n_av shape groups")
     parser.add_argument("--rounds", type=int, default=7)
-    parser.add_argument("--whole", action="store_true", help="also time the whole batch search of each group")
-    parser.add_argument("--whole-rounds", type=int, default=3)
     parser.add_argument("--out", default=None)
     args = parser.parse_args(argv)
     lines = [f"{platform.machine()} cpus={os.cpu_count()} load1={os.getloadavg()[0]:.1f} jax {jax.__version__}",
@@ -128,20 +94,10 @@ def main(argv: list[str] | None = None) -> int:
         lines.append(f"{spec:>10s} {r['l']:3d} {r['k']:3d} | {us['loss full']:9.1f} {us['loss narrowed']:9.1f} {us['loss narrowed'] / us['loss full']:5.2f}x |"
                      f" {us['margin full']:11.1f} {us['margin narrowed']:9.1f} {us['margin narrowed'] / us['margin full']:5.2f}x | {r['loss_max_abs_difference']:.1e}")
         print(lines[-1], flush=True)
-    wholes = []
-    if args.whole:
-        lines.append("the whole batch search (one device), ms per problem, medians of alternating rounds:")
-        for spec in args.groups:
-            w = time_whole(spec, args.whole_rounds)
-            wholes.append(w)
-            ms, pos = w["ms_per_problem"], w["all_positive"]
-            lines.append(f"{spec:>10s} full {ms['full']:.2f}, narrowed {ms['narrowed']:.2f} ({ms['narrowed'] / ms['full']:.2f}x); "
-                         f"all positive {pos['full']} / {pos['narrowed']} of {w['count']}")
-            print(lines[-1], flush=True)
     lines.append(f"load1 at the end {os.getloadavg()[0]:.1f}")
     print("\n".join(lines))
     if args.out:
-        write_results(args.out, {"rounds": args.rounds, "groups": results, "whole": wholes}, lines)
+        write_results(args.out, {"rounds": args.rounds, "groups": results}, lines)
     return 0
 
 

@@ -87,6 +87,31 @@ def _run(pair, batch, keys):  # noqa: ANN001, ANN202
     return jax.block_until_ready(out)
 
 
+def alternating_times(pairs: dict, batch, keys, labels: tuple[str, str]) -> dict:  # noqa: ANN001
+    """Seconds per :func:`_run` of each of the two compiled ``pairs``, ``ROUNDS``
+    rounds in alternating order."""
+    times: dict = {label: [] for label in labels}
+    for r in range(ROUNDS):
+        for label in labels if r % 2 == 0 else labels[::-1]:
+            start = time.perf_counter()
+            _run(pairs[label], batch, keys)
+            times[label].append(time.perf_counter() - start)
+    return times
+
+
+def differences(before: dict, after: dict) -> list[str]:
+    """Per output: the largest difference relative to ``1 + |before|`` (floats), or
+    how many entries differ (flags)."""
+    parts = []
+    for name in before:
+        if before[name].dtype.kind == "f":
+            gap = np.max(np.abs(after[name] - before[name]) / (1.0 + np.abs(before[name])), initial=0.0)
+            parts.append(f"{name} {gap:.1e}")
+        else:
+            parts.append(f"{name} {int(np.sum(after[name] != before[name]))} differ")
+    return parts
+
+
 def _single_lines(batch, keys, wanted: np.ndarray, count: int, after_counts: tuple) -> list[str]:  # noqa: ANN001
     from optimize import search
     from optimize._solve import default_solver
@@ -133,20 +158,8 @@ def run_group(d: int, key: tuple[int, int], single: int = 0) -> list[str]:
         pairs[label] = _compiled_pair(batch, keys, wanted)
         outs[label] = jax.tree.map(np.asarray, _run(pairs[label], batch, keys))
     force._QP_MAX_ITER, force._LP_MAX_ITER = after_counts
-    times: dict = {label: [] for label in pairs}
-    for r in range(ROUNDS):
-        for label in ("before", "after") if r % 2 == 0 else ("after", "before"):
-            start = time.perf_counter()
-            _run(pairs[label], batch, keys)
-            times[label].append(time.perf_counter() - start)
-    before, after = outs["before"], outs["after"]
-    parts = []
-    for name in before:
-        if before[name].dtype.kind == "f":
-            gap = np.max(np.abs(after[name] - before[name]) / (1.0 + np.abs(before[name])), initial=0.0)
-            parts.append(f"{name} {gap:.1e}")
-        else:
-            parts.append(f"{name} {int(np.sum(after[name] != before[name]))} differ")
+    times = alternating_times(pairs, batch, keys, ("before", "after"))
+    parts = differences(outs["before"], outs["after"])
     ms = {label: 1e3 * np.median(t) / count for label, t in times.items()}
     single_lines = _single_lines(batch, keys, wanted, single, after_counts) if single and wanted.size else []
     return [

@@ -1,8 +1,8 @@
 """How XLA's batched small-matrix factorizations scale with the size, on this device.
 
 The planar benchmark's ``n_a = 9`` groups run several times slower per problem than
-its ``n_a = 3, 6`` ones on a GPU, for the baselines too (docs/optimize.md,
-Benchmark, GPU). This times each factorization the scores and solves use
+its ``n_a = 3, 6`` ones on a GPU, for the baselines too (docs/benchmark_log.md,
+GPU). This times each factorization the scores and solves use
 (``svd``, ``eigh``, ``qr``, ``cholesky`` + triangular solve), jitted and batched
 over ``--batch`` float64 matrices, for square sizes ``--sizes``: median of 20 calls
 after a warm-up. Prints one line per (op, size) with microseconds per batch.

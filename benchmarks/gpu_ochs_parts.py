@@ -2,7 +2,7 @@
 baseline (velocity plus force QPs), and HS3, each one jitted ``vmap`` over the group.
 
 On a GPU the planar ``n_a = 9`` groups took OCHS several times longer per problem than
-the ``n_a = 3, 6`` groups (docs/optimize.md, Benchmark, GPU); this splits it.
+the ``n_a = 3, 6`` groups (docs/benchmark_log.md, GPU); this splits it.
 Median of 10 warm calls per part.
 
 Usage::

@@ -188,7 +188,7 @@ def velocity_hint(problem: Any, best: Any, retry_restarts: int) -> str | None:
 
     ``S_crash`` and ``S_slide`` depend on the velocity command alone, and the commands
     that make them positive can be a sliver of the chart that the second round's
-    starts rarely reach (docs/optimize.md, the guard target). The criterion is the
+    starts rarely reach (docs/optimize.md, "Where the targets stand"). The criterion is the
     second round's own (:func:`optimize.search._needs_retry`); the hint is given only
     where that round was smaller than :data:`HINT_RETRY_RESTARTS`.
     """

@@ -39,7 +39,7 @@ def rank_rtol(dtype: jnp.dtype, rows: int, cols: int) -> float:
 # XLA's CUDA SVD is cuSOLVER's batched Jacobi (one launch for the whole batch) only
 # for matrices of at most 32 rows and columns; a larger one is factored matrix by
 # matrix. On an H100, 800 SVDs of 33 x 12 took 428 ms against 1.3 ms for 32 x 12
-# (``benchmarks/gpu_linalg_sizes.py``; docs/optimize.md, Benchmark, "GPU, planar
+# (``benchmarks/gpu_linalg_sizes.py``; docs/benchmark_log.md, "GPU, planar
 # (twenty-fourth session)").
 # A tall matrix's SVD is that of its QR factor ``R`` (``A = Q R``, ``Q`` with
 # orthonormal columns), which is square: on GPUs the shapes past the limit (with

@@ -214,7 +214,7 @@ def _free(params: ActionParams) -> tuple[Array, Array]:
     loss's gradient in ``X`` is antisymmetric, so the same formula maps gradients, and
     L-BFGS's iterates are those it took over all of ``X`` (which stays antisymmetric
     from 0), with half the memory: its inner products are most of a lane's step
-    (docs/optimize.md, Benchmark: "L-BFGS on the strict upper triangle").
+    (docs/benchmark_log.md, "L-BFGS on the strict upper triangle").
     """
     rows, cols = np.triu_indices(params.skew.shape[-1], 1)
     return (params.skew[rows, cols] - params.skew[cols, rows]) / np.sqrt(2.0), params.force
@@ -440,7 +440,7 @@ def fast_solver() -> Solver:
     """A cheaper option: :func:`default_solver` with 40 steps.
 
     Fewer problems reach every score positive within 40 steps and fewer solves
-    converge (docs/optimize.md, "Solver settings").
+    converge (docs/benchmark_log.md, "Earlier runs", the solver settings' tables).
     """
     return make_solver("lbfgs", max_steps=40, **_DEFAULT_STOPPING)
 

@@ -1101,12 +1101,9 @@ def _search_batch_keys(
     count = int(jax.tree.leaves(problems)[0].shape[0])
     size = max(1, min(chunk_size, count))
     if schedule == "lanes" and mesh is None:
-        starts = _batch_starts(problems, keys, restarts, from_ochs)
-        if ascent_steps > 0:
-            starts = _ascended_lanes(problems, starts, from_ochs, ascent_steps)
-        best = _search_lanes(
-            problems, starts, weights, solver, from_ochs, infeasible_rank, rescore, size, progress, skip_forces_infeasible, finalists,
-            prune,
+        best = _first_round_lanes(
+            problems, keys, restarts, weights, solver, from_ochs, infeasible_rank, rescore, size, progress, ascent_steps,
+            skip_forces_infeasible, finalists, prune,
         )
     else:
         best = _search_chunks(
@@ -1119,6 +1116,83 @@ def _search_batch_keys(
             prune,
         )
     return best
+
+
+def _first_round_lanes(
+    problems: ActionProblem,
+    keys: Array,
+    restarts: int,
+    weights: Weights,
+    solver: Solver,
+    from_ochs: bool,
+    infeasible_rank: str,
+    rescore: bool,
+    size: int,
+    progress: bool,
+    ascent_steps: int,
+    skip_forces_infeasible: bool,
+    finalists: int,
+    prune: float | None,
+) -> Solution:
+    """The ``"lanes"`` schedule's first round. With ``skip_forces_infeasible`` and an
+    OCHS start, the problems certified infeasible are split off on the host and get
+    :func:`_certified_best` (their OCHS start alone, scored once); the others get their
+    starts, lanes and best-of as a batch of their own."""
+    certified = None
+    if skip_forces_infeasible and from_ochs and problems.n_av > 0:
+        certified = np.asarray(_batch_forces_infeasible(problems))
+    if certified is None or not certified.any():
+        starts = _batch_starts(problems, keys, restarts, from_ochs)
+        if ascent_steps > 0:
+            starts = _ascended_lanes(problems, starts, from_ochs, ascent_steps)
+        return _search_lanes(
+            problems, starts, weights, solver, from_ochs, infeasible_rank, rescore, size, progress, skip_forces_infeasible,
+            finalists, prune,
+        )
+    certified_rows, solved_rows = np.flatnonzero(certified), np.flatnonzero(~certified)
+    index = jnp.asarray(certified_rows)
+    parts = [_certified_best(_gather(problems, index), keys[index], weights, restarts)]
+    if solved_rows.size:
+        index = jnp.asarray(solved_rows)
+        subset, subset_keys = _gather(problems, index), keys[index]
+        starts = _batch_starts(subset, subset_keys, restarts, from_ochs)
+        if ascent_steps > 0:
+            starts = _ascended_lanes(subset, starts, from_ochs, ascent_steps)
+        # None of these is certified: nothing for the lanes to skip.
+        parts.append(
+            _search_lanes(
+                subset, starts, weights, solver, from_ochs, infeasible_rank, rescore, size, progress, False, finalists, prune
+            )
+        )
+    order = np.argsort(np.concatenate([certified_rows, solved_rows]))
+    return _gather(_concatenated(parts), jnp.asarray(order))
+
+
+@functools.partial(jax.jit, static_argnames="restarts")
+def _certified_best(problems: ActionProblem, keys: Array, weights: Weights, restarts: int) -> Solution:
+    """What :func:`search_batch` returns for problems certified infeasible
+    (:func:`optimize.goal.forces_infeasible`): the OCHS start, with OCHS's own force
+    command, scored exactly (status ``forces_infeasible``).
+
+    Why: such a problem's solves are skipped (no action can have every score
+    positive), so its candidates are its starts. Ranking the screened random frames
+    with them cost most of a certified problem's time (their screening, their
+    scoring, two finalists scored exactly) and, on the benchmark's 1000 + 1000
+    problems with ``w_crash`` dominant, never changed which ``S_crash`` was returned.
+    With other weights a random frame could rank higher; :func:`search` (one problem)
+    still ranks them all."""
+
+    def one(problem: ActionProblem, key: Array) -> Solution:
+        # The key initial_params gives the OCHS start, so its frame is the one the full batch starts from.
+        start = _ochs_start(problem, jax.random.split(key, restarts)[0], lazy=False, margin=False)
+        return finish(start, problem, weights, jnp.zeros((), jnp.int32), jnp.zeros((), bool))
+
+    return jax.vmap(one)(problems, keys)
+
+
+@jax.jit
+def _concatenated(parts: list) -> Any:
+    return jax.tree.map(lambda *xs: jnp.concatenate(xs, axis=0), *parts)
 
 
 def _search_chunks(

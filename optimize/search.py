@@ -944,7 +944,7 @@ def search_batch(
     """:func:`search` over a batch of problems (leaves stacked on axis 0).
 
     Two schedules, with the same results (each restart takes the same steps; with
-    ``prune`` see below):
+    ``prune`` and ``skip_forces_infeasible`` see below):
 
     * ``"lanes"`` (default): every ``(problem, restart)`` pair is a lane of
       :func:`optimize._lanes.solve_lanes`, ``chunk_size * restarts`` of them stepped
@@ -970,9 +970,14 @@ def search_batch(
     those are solved again, in one lane pool (:func:`_retried_batch`; both
     schedules, ``mesh`` or not).
 
-    ``skip_forces_infeasible``: as in :func:`search`; the lanes schedule never steps
-    the lanes of a certified problem (chosen on the host), the chunks schedule pays
-    their solves under ``vmap`` and discards them.
+    ``skip_forces_infeasible``: as in :func:`search`; the chunks schedule pays the
+    certified problems' solves under ``vmap`` and discards them. The lanes schedule
+    splits them off on the host (with ``from_ochs``): each returns its OCHS start
+    alone, scored exactly (:func:`_certified_best`), where :func:`search` and the
+    chunks schedule rank all its starts. That is the same action wherever the
+    OCHS start ranks first, as on every certified problem of the benchmark (weight
+    on ``S_crash``); with weights on other scores a screened random frame can rank
+    higher there. A certified problem costs its OCHS start and one exact scoring.
 
     ``finalists``: as in :func:`search`; the lanes schedule ranks every lane by its
     quick scores and scores exactly only each problem's ``finalists`` best candidates.
@@ -1072,9 +1077,7 @@ def _search_on_devices(problems: ActionProblem, keys: Array, devices: list, prog
 
     with concurrent.futures.ThreadPoolExecutor(max_workers=len(shares)) as pool:
         results = list(pool.map(one, range(len(shares))))
-    order = np.argsort(np.concatenate(shares))  # where each problem of the batch lies in the concatenation
-    merged = jax.device_put(results, devices[0])
-    return _gather(jax.tree.map(lambda *xs: jnp.concatenate(xs, axis=0), *merged), jnp.asarray(order))
+    return _in_batch_order(jax.device_put(results, devices[0]), shares)
 
 
 def _search_batch_keys(
@@ -1164,8 +1167,7 @@ def _first_round_lanes(
                 subset, starts, weights, solver, from_ochs, infeasible_rank, rescore, size, progress, False, finalists, prune
             )
         )
-    order = np.argsort(np.concatenate([certified_rows, solved_rows]))
-    return _gather(_concatenated(parts), jnp.asarray(order))
+    return _in_batch_order(parts, [certified_rows, solved_rows][: len(parts)])
 
 
 @functools.partial(jax.jit, static_argnames="restarts")
@@ -1177,10 +1179,11 @@ def _certified_best(problems: ActionProblem, keys: Array, weights: Weights, rest
     Why: such a problem's solves are skipped (no action can have every score
     positive), so its candidates are its starts. Ranking the screened random frames
     with them cost most of a certified problem's time (their screening, their
-    scoring, two finalists scored exactly) and, on the benchmark's 1000 + 1000
-    problems with ``w_crash`` dominant, never changed which ``S_crash`` was returned.
-    With other weights a random frame could rank higher; :func:`search` (one problem)
-    still ranks them all."""
+    scoring, two finalists scored exactly); on the planar benchmark (weight on
+    ``S_crash``) splitting them off moved no returned ``S_crash`` or ``S_slide`` by
+    more than 1.2e-11 (docs/optimize.md, "Certified infeasible forces"). With other
+    weights a random frame could rank higher; :func:`search` (one problem) still
+    ranks them all."""
 
     def one(problem: ActionProblem, key: Array) -> Solution:
         # The key initial_params gives the OCHS start, so its frame is the one the full batch starts from.
@@ -1188,6 +1191,13 @@ def _certified_best(problems: ActionProblem, keys: Array, weights: Weights, rest
         return finish(start, problem, weights, jnp.zeros((), jnp.int32), jnp.zeros((), bool))
 
     return jax.vmap(one)(problems, keys)
+
+
+def _in_batch_order(parts: list, rows: list[np.ndarray]) -> Any:
+    """``parts`` (results of the batch's ``rows``, one array of rows each) as one
+    result in the batch's order."""
+    order = np.argsort(np.concatenate(rows))  # where each problem of the batch lies in the concatenation
+    return _gather(_concatenated(parts), jnp.asarray(order))
 
 
 @jax.jit

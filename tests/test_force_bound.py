@@ -4,6 +4,8 @@ sampled actions (it bounds every one), a closed form, statuses, skipped solves."
 
 from __future__ import annotations
 
+import importlib
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -14,11 +16,13 @@ import jaxscore
 import reference
 from optimize._frames import params_to_action, random_params
 from optimize._objective import Weights
-from optimize._solve import RESULTS
+from optimize._solve import RESULTS, finish
 from optimize.force import force_margin_bound
 from optimize.goal import FORCE_BOUND_TOLERANCE, force_scale, forces_infeasible
 from optimize.random_problems import batch_problems, random_problem, to_problem
 from optimize.search import search, search_batch
+
+search_module = importlib.import_module("optimize.search")  # the module (optimize.search is the function)
 
 MIN_NORMAL = 0.1
 FACETS = 16
@@ -222,6 +226,32 @@ def test_batch_lanes_skip_only_the_certified_problems(pair):
     np.testing.assert_array_equal(steps_on[[1, 3]], steps_off[[1, 3]])
 
 
+
+def test_batch_scores_a_certified_problems_ochs_start_alone(pair):
+    """``search_batch`` splits the certified problems off (``_certified_best``): each
+    returns its OCHS start (OCHS's own forces, the frame of the key its full set of
+    starts would use) scored exactly; the others are searched as a batch of their own."""
+    batch = batch_problems(list(pair) * 2, force_limit=100.0, min_normal_force=MIN_NORMAL)
+    key = jax.random.key(3)
+    options = dict(progress=False, retry_restarts=0)
+    split = search_batch(batch, key, 3, WEIGHTS, **options)
+    whole = search_batch(batch, key, 3, WEIGHTS, **options, skip_forces_infeasible=False)
+    keys = jax.random.split(key, 4)
+    for row in (0, 2):
+        problem = jax.tree.map(lambda x: x[row], batch)
+        start = search_module._ochs_start(problem, jax.random.split(keys[row], 3)[0], lazy=False, margin=False)
+        expected = finish(start, problem, WEIGHTS, jnp.zeros((), jnp.int32), jnp.zeros((), bool))
+        got = jax.tree.map(lambda x: x[row], split)
+        assert int(got.status) == RESULTS.forces_infeasible and int(got.steps) == 0 and bool(got.goal_included)
+        for name in ("C", "b_C", "D", "b_D"):
+            np.testing.assert_allclose(getattr(got.action, name), getattr(expected.action, name), atol=1e-12)
+        np.testing.assert_allclose(got.scores.crash, expected.scores.crash, atol=1e-12)
+        np.testing.assert_allclose(got.scores.engage, expected.scores.engage, atol=1e-9)
+    # The uncertified ones: the same search whether or not the others are split off.
+    np.testing.assert_array_equal(np.asarray(split.status)[[1, 3]], np.asarray(whole.status)[[1, 3]])
+    np.testing.assert_array_equal(np.asarray(split.steps)[[1, 3]], np.asarray(whole.steps)[[1, 3]])
+    np.testing.assert_allclose(np.asarray(split.scores.crash)[[1, 3]], np.asarray(whole.scores.crash)[[1, 3]], atol=1e-9)
+
 def test_ochs_start_computes_only_the_force_command_it_keeps():
     """The search's OCHS start (``_ochs_start``) skips the margin LP on certified
     problems and OCHS's force QP where it takes the LP's command: alone and under
@@ -265,11 +295,8 @@ def test_batch_starts_solve_the_margin_lp_of_the_uncertified_problems_only(monke
     """``search_batch``'s starts (``_batch_starts``) are the starts of computing both
     force commands for every problem and choosing, with the margin LP solved once, for
     the problems not certified infeasible (padded), and never for a certified one."""
-    import importlib
-
     from optimize.search import initial_params
 
-    search_module = importlib.import_module("optimize.search")
     problems = [p for p in draw(7, 2, 80) if (p.n_actuated, p.n_av) == (6, 1)][:12]
     batch = batch_problems(problems, force_limit=100.0, min_normal_force=MIN_NORMAL)
     keys = jax.random.split(jax.random.key(3), len(problems))

@@ -30,6 +30,9 @@ When no restart reaches every score positive, the search still returns an action
   weights say what matters; with ``w_crash`` dominant, the highest ``S_crash``);
 * ``"fewest_negative"``: the fewest non-positive scores, then the highest ``S_crash``.
 
+(:func:`search_batch`'s lanes schedule returns a certified problem's OCHS start
+without ranking its other starts: :func:`_certified_best`.)
+
 With ``from_ochs`` the OCHS start itself is a candidate too (before any step), so
 the search never returns less than OCHS by its own ranking: a solve that leaves a
 start in the feasibility phase may lower ``S_crash`` on the way.
@@ -975,9 +978,10 @@ def search_batch(
     splits them off on the host (with ``from_ochs``): each returns its OCHS start
     alone, scored exactly (:func:`_certified_best`), where :func:`search` and the
     chunks schedule rank all its starts. That is the same action wherever the
-    OCHS start ranks first, as on every certified problem of the benchmark (weight
-    on ``S_crash``); with weights on other scores a screened random frame can rank
-    higher there. A certified problem costs its OCHS start and one exact scoring.
+    OCHS start ranks first: on the planar benchmark (weight on ``S_crash``) every
+    returned ``S_crash`` and ``S_slide`` stayed within 1.2e-11. With weights on
+    other scores a screened random frame can rank higher there. A certified problem
+    costs its OCHS start and one exact scoring.
 
     ``finalists``: as in :func:`search`; the lanes schedule ranks every lane by its
     quick scores and scores exactly only each problem's ``finalists`` best candidates.

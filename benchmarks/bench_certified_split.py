@@ -24,6 +24,7 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import functools
 import os
 import sys
 import time
@@ -35,6 +36,7 @@ jax.config.update("jax_enable_x64", True)
 import numpy as np  # noqa: E402
 
 import bench_optimize  # noqa: E402  (beside this script)
+import bench_qp_iterations  # noqa: E402
 import bench_search_parts  # noqa: E402
 from optimize._solve import default_solver  # noqa: E402
 from optimize.goal import with_slide_contacts  # noqa: E402
@@ -72,8 +74,12 @@ def _after(problems, keys, solver):  # noqa: ANN001, ANN202
     )
 
 
+def _blocking(run, *args):  # noqa: ANN001, ANN002, ANN202
+    return jax.block_until_ready(run(*args))
+
+
 def _compare(before, after, rows: np.ndarray) -> str:  # noqa: ANN001
-    differ, largest = [], 0.0
+    differ = []
     flat_before = jax.tree_util.tree_flatten_with_path(before)[0]
     flat_after = jax.tree.leaves(after)
     for (path, x), y in zip(flat_before, flat_after):
@@ -82,7 +88,6 @@ def _compare(before, after, rows: np.ndarray) -> str:  # noqa: ANN001
             same = np.array_equal(x, y, equal_nan=True)
             if not same:
                 gap = np.nanmax(np.abs(x - y) / (1.0 + np.abs(x)), initial=0.0)
-                largest = max(largest, float(gap))
                 differ.append(f"{jax.tree_util.keystr(path)} {gap:.1e}")
         elif not np.array_equal(x, y):
             differ.append(f"{jax.tree_util.keystr(path)} ({int(np.sum(np.any((x != y).reshape(x.shape[0], -1), axis=1)))} problems)")
@@ -118,13 +123,8 @@ def run_group(spec: str, rounds: int) -> list[str]:
         outs[label] = jax.block_until_ready(run(problems, keys, solver))
         compile_s[label] = time.perf_counter() - start
         print(f"  d={d} {key}: {label} first call {compile_s[label]:.1f} s", flush=True)
-    times: dict = {"before": [], "after": []}
-    for r in range(rounds):
-        for label in ("before", "after") if r % 2 == 0 else ("after", "before"):
-            run = _before if label == "before" else _after
-            start = time.perf_counter()
-            jax.block_until_ready(run(problems, keys, solver))
-            times[label].append(time.perf_counter() - start)
+    calls = {label: functools.partial(_blocking, run, problems, keys, solver) for label, run in (("before", _before), ("after", _after))}
+    times = bench_qp_iterations.alternating_times(calls, rounds)
     ms = {label: 1e3 * np.median(t) / count for label, t in times.items()}
     status = {label: np.asarray(outs[label].status) for label in outs}
     return [

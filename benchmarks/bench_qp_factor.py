@@ -27,6 +27,7 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import functools
 import os
 import sys
 import time
@@ -103,17 +104,16 @@ def _use(version: str, unroll: bool) -> None:
     qpax_pdip._factor, qpax_pdip._solve = LAPACK if version == "lapack" else _arithmetic_factor_and_solve(unroll)
 
 
-def _guard_rows(problem, key):  # noqa: ANN001, ANN202
+def _guard_rows(problem):  # noqa: ANN001, ANN202
     """The guard rows of the force command at OCHS's velocity command (``H``'s ``G``)."""
-    del key
     velocity = ochs_velocity_command(problem)
     return force_constraints(
         problem.system, velocity, problem.min_normal_force, FRICTION_FACETS, finite_force_limit(problem)
     ).rows
 
 
-def _product_line(batch, keys) -> str:  # noqa: ANN001
-    rows = jax.jit(jax.vmap(_guard_rows))(batch, keys)
+def _product_line(batch) -> str:  # noqa: ANN001
+    rows = jax.jit(jax.vmap(_guard_rows))(batch)
     weights = jnp.ones(rows.shape[:-1], rows.dtype)
     product = jax.jit(jax.vmap(lambda g, w: g.T @ (g * w[:, None])))
     jax.block_until_ready(product(rows, weights))
@@ -146,7 +146,9 @@ def run_group(spec: str, unroll: bool) -> list[str]:
         print(f"  d={d} {key}: {version} compiled and run in {time.perf_counter() - start:.1f} s", flush=True)
     _use("lapack", unroll)
     # The swap is read when a program is traced; the compiled pairs keep their version.
-    times = bench_qp_iterations.alternating_times(pairs, batch, keys, ("lapack", "arithmetic"))
+    times = bench_qp_iterations.alternating_times(
+        {version: functools.partial(bench_qp_iterations._run, pairs[version], batch, keys) for version in ("lapack", "arithmetic")}
+    )
     parts = bench_qp_iterations.differences(outs["lapack"], outs["arithmetic"])
     # Where the guards cannot be met, the command is phase 1's least-violation point,
     # which 60 iterations leave short of convergence on an ill-conditioned problem.
@@ -160,7 +162,7 @@ def run_group(spec: str, unroll: bool) -> list[str]:
         f"    on the {int(feasible.sum())} problems whose guards can be met: " + ", ".join(feasible_parts),
         f"    force solves of the starts: LAPACK {ms['lapack']:.3f} ms/problem, arithmetic {ms['arithmetic']:.3f} "
         f"({ms['arithmetic'] / ms['lapack']:.2f}x), load1={os.getloadavg()[0]:.1f}",
-        _product_line(batch, keys),
+        _product_line(batch),
     ]
 
 

@@ -33,6 +33,7 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import functools
 import importlib
 import os
 import sys
@@ -87,14 +88,16 @@ def _run(pair, batch, keys):  # noqa: ANN001, ANN202
     return jax.block_until_ready(out)
 
 
-def alternating_times(pairs: dict, batch, keys, labels: tuple[str, str]) -> dict:  # noqa: ANN001
-    """Seconds per :func:`_run` of each of the two compiled ``pairs``, ``ROUNDS``
-    rounds in alternating order."""
+def alternating_times(calls: dict, rounds: int = ROUNDS) -> dict:
+    """Seconds per call of each of the two ``calls`` (label: a function of no
+    arguments that blocks until its result is ready), ``rounds`` rounds in
+    alternating order."""
+    labels = tuple(calls)
     times: dict = {label: [] for label in labels}
-    for r in range(ROUNDS):
+    for r in range(rounds):
         for label in labels if r % 2 == 0 else labels[::-1]:
             start = time.perf_counter()
-            _run(pairs[label], batch, keys)
+            calls[label]()
             times[label].append(time.perf_counter() - start)
     return times
 
@@ -158,7 +161,7 @@ def run_group(d: int, key: tuple[int, int], single: int = 0) -> list[str]:
         pairs[label] = _compiled_pair(batch, keys, wanted)
         outs[label] = jax.tree.map(np.asarray, _run(pairs[label], batch, keys))
     force._QP_MAX_ITER, force._LP_MAX_ITER = after_counts
-    times = alternating_times(pairs, batch, keys, ("before", "after"))
+    times = alternating_times({label: functools.partial(_run, pairs[label], batch, keys) for label in ("before", "after")})
     parts = differences(outs["before"], outs["after"])
     ms = {label: 1e3 * np.median(t) / count for label, t in times.items()}
     single_lines = _single_lines(batch, keys, wanted, single, after_counts) if single and wanted.size else []
